@@ -1,0 +1,59 @@
+"""``companion`` command line: one subcommand per module in ``companion.commands``.
+
+Each command module defines ``HELP``, ``add_arguments(parser)`` and ``main(args) -> int``; they are
+imported lazily so that ``companion run`` does not pay for matplotlib.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMANDS: dict[str, str] = {
+    "sim": "sim",
+    "check-config": "check_config",
+    "run": "run",
+    "vehicle": "vehicle",
+    "demo": "demo",
+    "plot": "plot",
+    "replay": "replay",
+    "mocap-probe": "mocap_probe",
+    "montecarlo": "montecarlo",
+}
+
+
+def _load(name: str):  # noqa: ANN202 - returns a module
+    return importlib.import_module(f"companion.commands.{COMMANDS[name]}")
+
+
+def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="companion", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    wanted = next((a for a in argv if a in COMMANDS), None)
+    for name in COMMANDS:
+        if wanted is not None and name != wanted:
+            sub.add_parser(name)
+            continue
+        try:
+            mod = _load(name)
+        except ModuleNotFoundError:
+            continue
+        p = sub.add_parser(name, help=getattr(mod, "HELP", None), description=getattr(mod, "HELP", None))
+        mod.add_arguments(p)
+        p.set_defaults(_main=mod.main)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(argv)
+    args = parser.parse_args(argv)
+    if not getattr(args, "_main", None):
+        parser.print_help()
+        return 2
+    return int(args._main(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

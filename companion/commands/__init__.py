@@ -1,0 +1,1 @@
+"""Subcommands of the ``companion`` CLI (see companion.cli)."""

@@ -1,0 +1,185 @@
+"""Config sections of the pure core: nominal vehicle, controller, limits, thrust model, plant truth,
+simulation and scenario (reference, initial condition, noise)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Vec3List = tuple[float, float, float]
+
+
+class Strict(BaseModel):
+    """Base of every config section: unknown keys are errors, values are validated on assignment."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class VehicleModel(Strict):
+    """Nominal model: the only masses and length the controller knows."""
+
+    quad_mass: float = Field(0.21, gt=0, description="m_Q, kg")
+    load_mass: float = Field(0.09, gt=0, description="nominal load mass m_L0, kg")
+    cable_length: float = Field(0.6, gt=0, description="l, m")
+    gravity: float = Field(9.81, gt=0)
+
+
+class ProposedGains(Strict):
+    k_p: float = Field(0.8, gt=0)
+    k_v: float = Field(1.5, gt=0)
+    k_q: float = Field(5.0, gt=0)
+    k_omega: float = Field(20.0, gt=0)
+    k_f: float = Field(15.0, gt=0, description="cable-direction command filter (28)")
+    k_fgamma: float = Field(15.0, gt=0, description="cable-rate command filter (34)")
+
+
+class ObserverConfig(Strict):
+    """Finite-time disturbance observers (18), (25), (38)."""
+
+    enabled: bool = True
+    k_d1: float = Field(6.0, ge=0)
+    k_d2: float = Field(8.0, ge=0)
+    # 'super-twisting' is the paper's; 'boundary-layer' replaces e/|e| by e/max(|e|, phi) so the
+    # estimate stops chattering / random-walking on noise.
+    variant: Literal["super-twisting", "boundary-layer"] = "super-twisting"
+    boundary_layer: float = Field(0.05, gt=0, description="phi of the boundary-layer variant")
+    output_filter_hz: float = Field(0.0, ge=0, description="low-pass on the estimate, 0 = off")
+    max_force: float = Field(5.0, gt=0, description="clamp of |dist_F hat|, N (anti-windup)")
+    max_moment: float = Field(50.0, gt=0, description="clamp of |dist_M hat|, rad/s^2")
+
+
+class QuadGains(Strict):
+    """The paper's conventional quadrotor baseline ('quad')."""
+
+    k1: float = Field(1.0, gt=0)
+    k2: float = Field(2.4, gt=0)
+    k_i: float = Field(1.5, ge=0)
+    k_f: float = Field(15.0, gt=0)
+
+
+class ControllerConfig(Strict):
+    type: Literal["proposed", "no-do", "quad"] = "proposed"
+    gains: ProposedGains = ProposedGains()
+    observer: ObserverConfig = ObserverConfig()
+    quad: QuadGains = QuadGains()
+    epsilon_t: float = Field(-0.5, lt=0, description="upper bound of F_t,z (29), N")
+    # 'input': command filters start at their inputs (no start-up kick); 'zero': the paper's.
+    init: Literal["input", "zero"] = "input"
+    # Thrust magnitude projected on the measured thrust axis when a fresh attitude is known.
+    project_thrust: bool = False
+    # Feed-forward of omega_Ld derivative in loop 4 (the paper's); can be turned off for noise.
+    rate_feedforward: bool = True
+
+
+class Limits(Strict):
+    """What the command path (and the safety gate) allows."""
+
+    thrust_max: float = Field(6.0, gt=0, description="N")
+    thrust_min: float = Field(0.3, ge=0, description="N")
+    tilt_max_deg: float = Field(40.0, gt=0, le=89.0)
+    saturate: bool = True
+
+    @model_validator(mode="after")
+    def _order(self) -> Limits:
+        if self.thrust_min >= self.thrust_max:
+            raise ValueError(
+                f"thrust_min ({self.thrust_min}) must be below thrust_max ({self.thrust_max})"
+            )
+        return self
+
+
+class ThrustModel(Strict):
+    """Newtons <-> normalised throttle (0..1) of the autopilot.
+
+    linear: throttle = hover_throttle * T / hover_thrust (hover_thrust defaults to m_A0 g);
+    quadratic: T = max_thrust * throttle^2.
+    """
+
+    kind: Literal["linear", "quadratic"] = "linear"
+    hover_throttle: float = Field(0.5, gt=0, lt=1)
+    hover_thrust: float | None = Field(None, gt=0, description="N; default m_A0 g")
+    max_thrust: float = Field(8.0, gt=0, description="N at throttle 1 (quadratic)")
+    throttle_min: float = Field(0.05, ge=0, le=1)
+    throttle_max: float = Field(0.95, gt=0, le=1)
+
+
+class QuadDisturbance(Strict):
+    """Delta_q = const + amp * sin(freq t + phase) per axis (N). Paper: sin 0.5t, cos 0.25t."""
+
+    const: Vec3List = (0.2, 0.2, 0.0)
+    amp: Vec3List = (0.3, 0.3, 0.0)
+    freq: Vec3List = (0.5, 0.25, 0.0)
+    phase: Vec3List = (0.0, 1.5707963267948966, 0.0)
+
+
+class GustConfig(Strict):
+    """Wind gust force on the quadrotor: a step (1-cos ramp) and/or Dryden-like coloured noise."""
+
+    step_force: Vec3List = (0.0, 0.0, 0.0)
+    step_time: float = 1e9
+    ramp_time: float = Field(0.5, gt=0)
+    turbulence_sigma: float = Field(0.0, ge=0, description="N, per axis")
+    turbulence_tau: float = Field(1.0, gt=0, description="s, correlation time")
+
+
+class PlantConfig(Strict):
+    """Truth model of the simulator (may differ from the nominal 'vehicle')."""
+
+    quad_mass: float = Field(0.21, gt=0)
+    load_mass: float = Field(0.05, gt=0)
+    cable_length: float = Field(0.6, gt=0)
+    gravity: float = Field(9.81, gt=0)
+    attitude_tau: float = Field(1.0 / 15.0, gt=0, description="thrust-direction lag, s")
+    thrust_max: float = Field(8.0, gt=0, description="what the rotors can give, N")
+    tilt_max_deg: float = Field(60.0, gt=0, le=89.0)
+    thrust_scale: float = Field(1.0, gt=0, description="true thrust / commanded (model error)")
+    quad_disturbance: QuadDisturbance = QuadDisturbance()
+    load_drag: float = Field(0.1, ge=0, description="Delta_l = -c v|v| on x, y")
+    gust: GustConfig = GustConfig()
+    # Model the slack phase (load in free flight, cable inextensible above l) instead of stopping.
+    slack_model: bool = True
+
+
+class NoiseConfig(Strict):
+    sigma_p: float = Field(0.0, ge=0, description="m, on p_L fed to the controller")
+    sigma_v: float = Field(0.0, ge=0, description="m/s, on v_L fed to the controller")
+
+
+class ReferenceConfig(Strict):
+    """hover: point. circle: p = center + [r cos wt, r sin wt, -climb t]. waypoints: minimum-snap-free
+    minimum-jerk segments through [t, x, y, z] rows. csv: a file of t,x,y,z rows (smoothed)."""
+
+    kind: Literal["hover", "circle", "waypoints", "csv"] = "hover"
+    point: Vec3List = (2.0, 2.0, -1.0)
+    center: Vec3List = (0.0, 0.0, -1.0)
+    radius: float = Field(1.0, ge=0)
+    omega: float = 1.0
+    climb_rate: float = 0.1
+    waypoints: list[tuple[float, float, float, float]] = []
+    csv: str | None = None
+    yaw: float = 0.0
+
+
+class InitialCondition(Strict):
+    """Start at rest with the load hanging below the quadrotor; at the reference start if None."""
+
+    p_L: Vec3List | None = (0.0, 0.0, 0.0)
+    v_L: Vec3List = (0.0, 0.0, 0.0)
+    q: Vec3List = (0.0, 0.0, 1.0)
+
+
+class ScenarioConfig(Strict):
+    name: str = "hover"
+    duration: float = Field(15.0, gt=0)
+    reference: ReferenceConfig = ReferenceConfig()
+    initial: InitialCondition = InitialCondition()
+    noise: NoiseConfig = NoiseConfig()
+    disturbances: bool = True
+    steady_after: float = Field(5.0, ge=0, description="start of the steady RMSE window, s")
+
+
+class SimConfig(Strict):
+    control_rate: float = Field(100.0, gt=0, le=2000)
+    truth_rate: float = Field(1000.0, gt=0, le=20000)
+    seed: int = 0

@@ -1,0 +1,91 @@
+"""Config sections of the flight runtime: mocap input, MAVLink link, control loop, mission,
+safety supervisor, flight log, estimator forwarding."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from .core import ReferenceConfig, Strict
+
+
+class MocapBodies(Strict):
+    """Rigid-body ids (or names, for NatNet/Vicon) of the two tracked bodies."""
+
+    vehicle: int | str = 1
+    load: int | str = 2
+
+
+class MocapConfig(Strict):
+    format: Literal["qslm", "natnet", "vicon"] = "qslm"
+    listen: str = Field("127.0.0.1:15005", description="HOST:PORT to bind")
+    allow_from: list[str] = Field(default_factory=lambda: ["127.0.0.1"])
+    bodies: MocapBodies = MocapBodies()
+    axes: Literal["ned", "y-up", "z-up", "enu"] = "ned"
+    yaw_offset_deg: float = 0.0
+    rcvbuf_bytes: int = Field(1 << 20, ge=4096)
+    # NatNet specifics
+    natnet_server: str | None = None
+    natnet_version: str | None = None
+    natnet_multicast: str = "239.255.42.99"
+    natnet_keepalive_s: float = Field(1.0, gt=0)
+
+
+class MavlinkConfig(Strict):
+    url: str = "udpin:127.0.0.1:14540"
+    autopilot: Literal["px4", "ardupilot"] = "px4"
+    source_system: int = Field(1, ge=1, le=255)
+    source_component: int = Field(195, ge=1, le=255)
+    target_system: int = Field(1, ge=0, le=255)
+    target_component: int = Field(1, ge=0, le=255)
+    signing_key_file: str | None = None
+    heartbeat_timeout_s: float = Field(3.0, gt=0)
+    arm: bool = False
+    handback_mode: Literal["posctl", "hold", "land"] = "posctl"
+
+
+class EstimatorConfig(Strict):
+    """Velocity filter over timestamped mocap positions (see runtime.estimation)."""
+
+    velocity_cutoff_hz: float = Field(8.0, gt=0)
+    cable_rate_cutoff_hz: float = Field(8.0, gt=0)
+    cable_length_tolerance: float = Field(0.15, gt=0, description="m, |p_L - p_Q| vs l")
+
+
+class SupervisorConfig(Strict):
+    mocap_hold_s: float = Field(0.1, gt=0)
+    mocap_timeout_s: float = Field(0.5, gt=0)
+    geofence_min: tuple[float, float, float] = (-5.0, -5.0, -4.0)
+    geofence_max: tuple[float, float, float] = (5.0, 5.0, 0.2)
+    tilt_abort_deg: float = Field(60.0, gt=0, le=90)
+    slack_tension_n: float = Field(0.05, ge=0, description="estimated tension below = slack")
+    slack_hold_s: float = Field(0.2, ge=0)
+
+
+class MissionConfig(Strict):
+    prestream_s: float = Field(1.2, ge=1.0)
+    blend_s: float = Field(3.0, ge=0, description="from the load's engage point into the trajectory")
+    duration: float = Field(20.0, gt=0, description="trajectory time before handing back")
+    reference: ReferenceConfig = ReferenceConfig(
+        kind="circle", center=(0.0, 0.0, -1.0), radius=1.0, omega=1.0, climb_rate=0.0
+    )
+    relative: bool = Field(True, description="reference is offset so it starts at the load")
+
+
+class ForwardConfig(Strict):
+    """Mocap pose of the vehicle to the autopilot's estimator."""
+
+    enabled: bool = False
+    message: Literal["odometry", "vision_position_estimate"] = "odometry"
+    rate_hz: float = Field(30.0, gt=0, le=200)
+    frame: Literal["local_ned", "local_frd"] = "local_frd"
+
+
+class RuntimeConfig(Strict):
+    rate_hz: float = Field(100.0, ge=10, le=500)
+    trigger: Literal["clock", "mocap"] = "clock"
+    dry_run: bool = False
+    log_dir: str = "logs"
+    log_format: Literal["csv"] = "csv"
+    attitude_fresh_s: float = Field(0.1, gt=0)

@@ -1,0 +1,41 @@
+"""Config section of the simulated MAVLink vehicle (`companion vehicle`)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from .core import Strict
+
+
+class MocapEmitterConfig(Strict):
+    to: str = "127.0.0.1:15005"
+    rate_hz: float = Field(120.0, gt=0, le=1000)
+    noise_p: float = Field(0.0, ge=0, description="m, per axis")
+    latency_s: float = Field(0.0, ge=0)
+    jitter_s: float = Field(0.0, ge=0)
+    drop_prob: float = Field(0.0, ge=0, le=1)
+    reorder_prob: float = Field(0.0, ge=0, le=1)
+    load_occlusion_prob: float = Field(0.0, ge=0, le=1)
+    dropout_at_s: float | None = Field(None, description="all frames stop at this time")
+    dropout_for_s: float = Field(0.0, ge=0)
+
+
+class SimVehicleConfig(Strict):
+    mavlink: str = "udpout:127.0.0.1:14540"
+    autopilot: Literal["px4", "ardupilot"] = "px4"
+    system_id: int = Field(1, ge=1, le=255)
+    attitude_rate_hz: float = Field(50.0, gt=0)
+    position_rate_hz: float = Field(30.0, gt=0)
+    truth_rate_hz: float = Field(1000.0, gt=0)
+    speed: float = Field(1.0, gt=0, description="sim seconds per wall second")
+    # Vehicle's own thrust model (may differ from the companion's).
+    hover_throttle: float = Field(0.5, gt=0, lt=1)
+    com_of_loss_t: float = Field(1.0, gt=0)
+    guid_timeout: float = Field(3.0, gt=0)
+    guid_options: int = 8
+    start_position: tuple[float, float, float] = (0.0, 0.0, -1.5)
+    start_mode: Literal["hold", "posctl"] = "posctl"
+    start_armed: bool = True
+    mocap: MocapEmitterConfig = MocapEmitterConfig()

@@ -1,0 +1,1 @@
+"""Truth dynamics of the quadrotor + slung load (simulator side)."""

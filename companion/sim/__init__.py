@@ -1,0 +1,1 @@
+"""Offline closed-loop simulation, scenarios and metrics."""
