@@ -30,6 +30,9 @@ class MocapConfig(Strict):
     natnet_version: str | None = None
     natnet_multicast: str = "239.255.42.99"
     natnet_keepalive_s: float = Field(1.0, gt=0)
+    natnet_command_port: int = Field(
+        1510, ge=1, le=65535, description="server command port (NAT_CONNECT, keep-alives)"
+    )
 
 
 class MavlinkConfig(Strict):
