@@ -1,0 +1,517 @@
+"""The companion's MAVLink link to the autopilot (PX4 or ArduPilot), on asyncio.
+
+Sends its own HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, 1 Hz), tracks the autopilot's HEARTBEAT
+(mode, armed, liveness), keeps the newest ATTITUDE_QUATERNION / LOCAL_POSITION_NED with receive
+times, answers TIMESYNC, resolves COMMAND_ACK / PARAM_VALUE waits, and streams
+SET_ATTITUDE_TARGET and estimator input (ODOMETRY / VISION_POSITION_ESTIMATE).
+
+Mode listeners are called synchronously from the reader callback on the HEARTBEAT that shows the
+change, so the runtime can stop streaming in the same cycle the autopilot leaves OFFBOARD/GUIDED.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import struct
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from companion.config.runtime import MavlinkConfig
+from companion.geometry import euler_from_quat, quat_conj, quat_rotate
+from companion.types import Quat, Vec3
+
+from . import modes
+from .endpoint import MavEndpoint, load_signing_key
+
+log = logging.getLogger(__name__)
+
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_ACTIVE = 4
+
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_TEMPORARILY_REJECTED = 1
+MAV_RESULT_DENIED = 2
+MAV_RESULT_UNSUPPORTED = 3
+MAV_RESULT_FAILED = 4
+MAV_RESULT_IN_PROGRESS = 5
+
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_BODY_FRD = 12
+MAV_FRAME_LOCAL_FRD = 20
+MAV_ESTIMATOR_TYPE_VISION = 2
+
+# Attitude + thrust, body rates ignored (bits 1, 2, 4): what MAVSDK sends; never ignore throttle.
+ATTITUDE_TARGET_MASK = 7
+
+_NAN21 = (math.nan,) + (0.0,) * 20  # covariance with NaN first element = "unknown"
+_INT_PARAM_TYPES = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
+
+
+@dataclass(slots=True)
+class AutopilotStatus:
+    """The last HEARTBEAT of the target autopilot (t_heartbeat: monotonic, None = never)."""
+
+    autopilot: str | None = None
+    mav_autopilot: int = 0
+    mav_type: int = 0
+    base_mode: int = 0
+    custom_mode: int = 0
+    mode: str = "unknown"
+    armed: bool = False
+    system_status: int = 0
+    t_heartbeat: float | None = None
+
+
+@dataclass(slots=True)
+class ModeChange:
+    """A change of flight mode or armed state seen in a HEARTBEAT."""
+
+    t: float
+    old_mode: str
+    new_mode: str
+    armed: bool
+    was_armed: bool
+    custom_mode: int
+
+
+@dataclass(slots=True)
+class AttitudeSample:
+    t_recv: float
+    time_boot_ms: int
+    q: Quat
+    rates: Vec3
+
+
+@dataclass(slots=True)
+class LocalPosition:
+    t_recv: float
+    time_boot_ms: int
+    p: Vec3
+    v: Vec3
+
+
+@dataclass(slots=True)
+class CommandResult:
+    command: int
+    result: int
+    t_recv: float
+
+
+ModeListener = Callable[[ModeChange], None]
+
+
+class MavLink:
+    """Companion side of the autopilot link. ``await start()``, then use; ``close()`` when done.
+
+    Raises :class:`companion.mavlink.endpoint.SigningKeyError` at construction when
+    ``cfg.signing_key_file`` is set but holds no usable key.
+    """
+
+    def __init__(self, cfg: MavlinkConfig, clock: Callable[[], float] = time.monotonic) -> None:
+        self.cfg = cfg
+        self._clock = clock
+        key = load_signing_key(cfg.signing_key_file) if cfg.signing_key_file else None
+        dialect = "ardupilotmega" if cfg.autopilot == "ardupilot" else "common"
+        self.endpoint = MavEndpoint(
+            cfg.url,
+            cfg.source_system,
+            cfg.source_component,
+            dialect,
+            self._handle,
+            signing_key=key,
+            clock=clock,
+        )
+        self.status = AutopilotStatus()
+        self.attitude: AttitudeSample | None = None
+        self.position: LocalPosition | None = None
+        self.landed_state: int | None = None
+        self.params: dict[str, float] = {}
+        self.statustexts: deque[tuple[float, int, str]] = deque(maxlen=50)
+        self.last_ack: dict[int, CommandResult] = {}
+        self.mode_listeners: list[ModeListener] = []
+        self.timesync_answered = 0
+        self._ack_waiters: dict[int, list[asyncio.Future[CommandResult]]] = {}
+        self._param_waiters: dict[str, list[asyncio.Future[float]]] = {}
+        self._hb_task: asyncio.Task[None] | None = None
+        self._t0 = clock()
+        self._att_cls: Any = None
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    async def start(self) -> None:
+        """Open the connection, start reading and the 1 Hz HEARTBEAT."""
+        self.endpoint.open()
+        self._att_cls = self.endpoint.mod.MAVLink_set_attitude_target_message
+        self._send_heartbeat()
+        self._hb_task = asyncio.get_running_loop().create_task(self._heartbeat_loop())
+
+    def close(self) -> None:
+        if self._hb_task is not None:
+            self._hb_task.cancel()
+            self._hb_task = None
+        for waiters in (*self._ack_waiters.values(), *self._param_waiters.values()):
+            for f in waiters:
+                if not f.done():
+                    f.cancel()
+        self._ack_waiters.clear()
+        self._param_waiters.clear()
+        self.endpoint.close()
+
+    async def __aenter__(self) -> MavLink:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def autopilot(self) -> modes.Autopilot:
+        """The autopilot type: what its HEARTBEAT says, else the configured one."""
+        a = self.status.autopilot
+        return a if a in ("px4", "ardupilot") else self.cfg.autopilot  # type: ignore[return-value]
+
+    def add_mode_listener(self, cb: ModeListener) -> None:
+        self.mode_listeners.append(cb)
+
+    def autopilot_alive(self, now: float | None = None, timeout: float | None = None) -> bool:
+        """True when the target's last HEARTBEAT is younger than ``timeout`` (cfg default)."""
+        t = self.status.t_heartbeat
+        if t is None:
+            return False
+        now = self._clock() if now is None else now
+        timeout = self.cfg.heartbeat_timeout_s if timeout is None else timeout
+        return now - t <= timeout
+
+    def in_companion_mode(self) -> bool:
+        return modes.is_companion_mode(self.autopilot, self.status.mode)
+
+    def time_boot_ms(self) -> int:
+        return int((self._clock() - self._t0) * 1000.0) & 0xFFFFFFFF
+
+    # -- heartbeat -------------------------------------------------------------------------------
+    async def _heartbeat_loop(self) -> None:
+        while True:
+            await asyncio.sleep(1.0)
+            self._send_heartbeat()
+
+    def _send_heartbeat(self) -> None:
+        mav = self.endpoint.mav
+        self.endpoint.send(
+            mav.heartbeat_encode(
+                MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE
+            )
+        )
+
+    # -- receive ---------------------------------------------------------------------------------
+    def _from_target(self, m: Any) -> bool:
+        ts = self.cfg.target_system
+        return ts == 0 or m.get_srcSystem() == ts
+
+    def _handle(self, m: Any, t: float) -> None:
+        mtype = m.get_type()
+        if mtype == "HEARTBEAT":
+            self._on_heartbeat(m, t)
+        elif mtype == "ATTITUDE_QUATERNION":
+            if self._from_target(m):
+                q = (m.q1, m.q2, m.q3, m.q4)
+                rates = (m.rollspeed, m.pitchspeed, m.yawspeed)
+                self.attitude = AttitudeSample(t, m.time_boot_ms, q, rates)
+        elif mtype == "LOCAL_POSITION_NED":
+            if self._from_target(m):
+                self.position = LocalPosition(
+                    t, m.time_boot_ms, (m.x, m.y, m.z), (m.vx, m.vy, m.vz)
+                )
+        elif mtype == "COMMAND_ACK":
+            if self._from_target(m):
+                self._on_ack(m, t)
+        elif mtype == "TIMESYNC":
+            if m.tc1 == 0:
+                # A request: answer with our clock, echoing the requester's ts1.
+                now_ns = int((self._clock() - self._t0) * 1e9)
+                self.endpoint.send(self.endpoint.mav.timesync_encode(now_ns, m.ts1))
+                self.timesync_answered += 1
+        elif mtype == "STATUSTEXT":
+            text = m.text.decode("utf-8", "replace") if isinstance(m.text, bytes) else str(m.text)
+            self.statustexts.append((t, m.severity, text))
+            level = logging.WARNING if m.severity <= 4 else logging.INFO
+            log.log(level, "autopilot: %s", text)
+        elif mtype == "EXTENDED_SYS_STATE":
+            if self._from_target(m):
+                self.landed_state = m.landed_state
+        elif mtype == "PARAM_VALUE":
+            if self._from_target(m):
+                self._on_param(m)
+
+    def _on_heartbeat(self, m: Any, t: float) -> None:
+        # Only the autopilot itself (component 1) of the target system: cameras, GCS, ... ignored.
+        if not self._from_target(m) or m.get_srcComponent() != 1:
+            return
+        if m.type == MAV_TYPE_ONBOARD_CONTROLLER or m.autopilot == MAV_AUTOPILOT_INVALID:
+            return
+        st = self.status
+        ap = modes.autopilot_from_id(m.autopilot)
+        if ap is not None and ap != self.cfg.autopilot and st.autopilot != ap:
+            log.warning("configured autopilot %s but HEARTBEAT says %s", self.cfg.autopilot, ap)
+        old_mode, was_armed, first = st.mode, st.armed, st.t_heartbeat is None
+        st.autopilot = ap
+        st.mav_autopilot = m.autopilot
+        st.mav_type = m.type
+        st.base_mode = m.base_mode
+        st.custom_mode = m.custom_mode
+        st.mode = modes.decode_custom_mode(ap or self.cfg.autopilot, m.custom_mode)
+        st.armed = bool(m.base_mode & modes.MAV_MODE_FLAG_SAFETY_ARMED)
+        st.system_status = m.system_status
+        st.t_heartbeat = t
+        if first or st.mode != old_mode or st.armed != was_armed:
+            ev = ModeChange(t, old_mode, st.mode, st.armed, was_armed, m.custom_mode)
+            for cb in list(self.mode_listeners):
+                try:
+                    cb(ev)
+                except Exception:
+                    log.exception("mode listener failed")
+
+    def _on_ack(self, m: Any, t: float) -> None:
+        res = CommandResult(m.command, m.result, t)
+        self.last_ack[m.command] = res
+        for f in self._ack_waiters.pop(m.command, []):
+            if not f.done():
+                f.set_result(res)
+
+    def _on_param(self, m: Any) -> None:
+        pid = m.param_id
+        name = (pid.decode("ascii", "replace") if isinstance(pid, bytes) else pid).rstrip("\x00")
+        value = float(m.param_value)
+        fmt = _INT_PARAM_TYPES.get(m.param_type)
+        if fmt is not None and self.autopilot == "px4":
+            # PX4 sends integer parameters bytewise in the float field; ArduPilot casts them.
+            raw = struct.pack("<f", m.param_value)
+            value = float(struct.unpack(fmt, raw[: struct.calcsize(fmt)])[0])
+        self.params[name] = value
+        for f in self._param_waiters.pop(name, []):
+            if not f.done():
+                f.set_result(value)
+
+    # -- commands --------------------------------------------------------------------------------
+    async def command_long(
+        self,
+        command: int,
+        params: tuple[float, ...] = (),
+        timeout: float = 3.0,
+        retry_interval: float = 0.5,
+    ) -> CommandResult | None:
+        """Send COMMAND_LONG, resending (confirmation += 1) until a COMMAND_ACK or the timeout.
+
+        Returns the final ACK (IN_PROGRESS keeps waiting), or None on timeout.
+        """
+        p = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout
+        confirmation = 0
+        in_progress = False
+        while True:
+            fut: asyncio.Future[CommandResult] = loop.create_future()
+            self._ack_waiters.setdefault(command, []).append(fut)
+            if not in_progress:
+                self.endpoint.send(
+                    self.endpoint.mav.command_long_encode(
+                        self.cfg.target_system,
+                        self.cfg.target_component,
+                        command,
+                        min(confirmation, 255),
+                        *p,
+                    )
+                )
+                confirmation += 1
+            remaining = deadline - loop.time()
+            if remaining <= 0:
+                self._discard_ack_waiter(command, fut)
+                return None
+            try:
+                res = await asyncio.wait_for(fut, min(retry_interval, remaining))
+            except asyncio.TimeoutError:
+                self._discard_ack_waiter(command, fut)
+                if loop.time() >= deadline:
+                    return None
+                continue
+            if res.result == MAV_RESULT_IN_PROGRESS:
+                in_progress = True
+                continue
+            return res
+
+    def _discard_ack_waiter(self, command: int, fut: asyncio.Future[CommandResult]) -> None:
+        lst = self._ack_waiters.get(command)
+        if lst and fut in lst:
+            lst.remove(fut)
+        fut.cancel()
+
+    async def set_mode(self, name: str, timeout: float = 3.0) -> bool:
+        """DO_SET_MODE to an app mode name (offboard/guided, posctl, hold, land).
+
+        True when the autopilot ACKs ACCEPTED; the HEARTBEAT shows the mode shortly after.
+        """
+        params = modes.set_mode_params(self.autopilot, name, self.status.armed)
+        res = await self.command_long(MAV_CMD_DO_SET_MODE, params, timeout=timeout)
+        if res is None:
+            log.warning("set_mode(%s): no COMMAND_ACK within %.1f s", name, timeout)
+            return False
+        if res.result != MAV_RESULT_ACCEPTED:
+            log.warning("set_mode(%s): refused, MAV_RESULT %d", name, res.result)
+            return False
+        return True
+
+    async def wait_mode(self, name: str, timeout: float = 3.0) -> bool:
+        """Wait until the HEARTBEAT shows mode ``name`` (app names accepted)."""
+        want = modes.normalize_name(self.autopilot, name)
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout
+        while loop.time() < deadline:
+            if self.status.mode == want:
+                return True
+            await asyncio.sleep(0.02)
+        return self.status.mode == want
+
+    async def arm(self, on: bool, force: bool = False, timeout: float = 3.0) -> bool:
+        """Arm (or disarm) with COMPONENT_ARM_DISARM; True on ACK ACCEPTED."""
+        params = (1.0 if on else 0.0, 21196.0 if force else 0.0)
+        res = await self.command_long(MAV_CMD_COMPONENT_ARM_DISARM, params, timeout=timeout)
+        return res is not None and res.result == MAV_RESULT_ACCEPTED
+
+    async def read_param(self, name: str, timeout: float = 2.0, retries: int = 3) -> float | None:
+        """PARAM_REQUEST_READ by name; the value, or None when the autopilot does not answer."""
+        loop = asyncio.get_running_loop()
+        per_try = timeout / max(1, retries)
+        for _ in range(max(1, retries)):
+            fut: asyncio.Future[float] = loop.create_future()
+            self._param_waiters.setdefault(name, []).append(fut)
+            self.endpoint.send(
+                self.endpoint.mav.param_request_read_encode(
+                    self.cfg.target_system, self.cfg.target_component, name.encode("ascii"), -1
+                )
+            )
+            try:
+                return await asyncio.wait_for(fut, per_try)
+            except asyncio.TimeoutError:
+                lst = self._param_waiters.get(name)
+                if lst and fut in lst:
+                    lst.remove(fut)
+        return None
+
+    # -- set points and estimator input ----------------------------------------------------------
+    def send_attitude_target(self, time_boot_ms: int, q: Quat, thrust: float) -> None:
+        """SET_ATTITUDE_TARGET (mask 7: attitude + normalised thrust, rates ignored).
+
+        Raises ValueError (nothing sent) on non-finite values, ``| |q| - 1 | > 1e-3`` or thrust
+        outside [0, 1]: a bad set point must never reach the autopilot.
+        """
+        w, x, y, z = q
+        n2 = w * w + x * x + y * y + z * z
+        # NaN fails every comparison, so "not (a <= b)" also rejects NaN and inf components.
+        if not abs(math.sqrt(n2) - 1.0) <= 1e-3:
+            raise ValueError(f"attitude quaternion {q} is not unit length (or not finite)")
+        if not (0.0 <= thrust <= 1.0):
+            raise ValueError(f"thrust {thrust} outside [0, 1]")
+        msg = self._att_cls(
+            time_boot_ms & 0xFFFFFFFF,
+            self.cfg.target_system,
+            self.cfg.target_component,
+            ATTITUDE_TARGET_MASK,
+            (w, x, y, z),
+            0.0,
+            0.0,
+            0.0,
+            thrust,
+        )
+        self.endpoint.send(msg)
+
+    def send_odometry(
+        self,
+        time_usec: int,
+        p: Vec3,
+        q: Quat,
+        v: Vec3 | None = None,
+        rates: Vec3 | None = None,
+        frame: str = "local_frd",
+        quality: int = 100,
+        reset_counter: int = 0,
+        pose_covariance: tuple[float, ...] | None = None,
+        velocity_covariance: tuple[float, ...] | None = None,
+    ) -> None:
+        """ODOMETRY (331) of the vehicle's mocap pose for the autopilot's estimator.
+
+        ``p``, ``v`` in the local frame (NED axes); ``v`` is rotated into BODY_FRD (the child frame)
+        here. Unknown velocity / rates are NaN; covariances default to "unknown" (NaN first).
+        """
+        frame_id = MAV_FRAME_LOCAL_FRD if frame == "local_frd" else MAV_FRAME_LOCAL_NED
+        if v is None:
+            vb: Vec3 = (math.nan, math.nan, math.nan)
+        else:
+            vb = quat_rotate(quat_conj(q), v)
+        r = rates if rates is not None else (math.nan, math.nan, math.nan)
+        msg = self.endpoint.mav.odometry_encode(
+            int(time_usec),
+            frame_id,
+            MAV_FRAME_BODY_FRD,
+            p[0],
+            p[1],
+            p[2],
+            q,
+            vb[0],
+            vb[1],
+            vb[2],
+            r[0],
+            r[1],
+            r[2],
+            pose_covariance or _NAN21,
+            velocity_covariance or _NAN21,
+            reset_counter & 0xFF,
+            MAV_ESTIMATOR_TYPE_VISION,
+            max(-1, min(100, int(quality))),
+        )
+        self.endpoint.send(msg)
+
+    def send_vision_position_estimate(
+        self,
+        time_usec: int,
+        p: Vec3,
+        q: Quat,
+        reset_counter: int = 0,
+        covariance: tuple[float, ...] | None = None,
+    ) -> None:
+        """VISION_POSITION_ESTIMATE (102): position and Euler angles of the vehicle."""
+        roll, pitch, yaw = euler_from_quat(q)
+        msg = self.endpoint.mav.vision_position_estimate_encode(
+            int(time_usec),
+            p[0],
+            p[1],
+            p[2],
+            roll,
+            pitch,
+            yaw,
+            covariance or _NAN21,
+            reset_counter & 0xFF,
+        )
+        self.endpoint.send(msg)
+
+    def send_statustext(self, text: str, severity: int = 6) -> None:
+        self.endpoint.send(self.endpoint.mav.statustext_encode(severity, text.encode()[:50]))
+
+    def stats(self) -> dict[str, Any]:
+        s = self.endpoint.stats()
+        s.update(
+            {
+                "mode": self.status.mode,
+                "armed": self.status.armed,
+                "autopilot": self.status.autopilot,
+                "timesync_answered": self.timesync_answered,
+                "statustexts": len(self.statustexts),
+            }
+        )
+        return s
