@@ -20,6 +20,9 @@ class MocapEmitterConfig(Strict):
     load_occlusion_prob: float = Field(0.0, ge=0, le=1)
     dropout_at_s: float | None = Field(None, description="all frames stop at this time")
     dropout_for_s: float = Field(0.0, ge=0)
+    # Real mocap rarely streams velocities; the truth velocity would make estimation trivial.
+    send_velocity: bool = Field(False, description="fill vx vy vz (bit1) with truth + noise")
+    noise_v: float = Field(0.0, ge=0, description="m/s, per axis, when send_velocity")
 
 
 class SimVehicleConfig(Strict):
@@ -39,3 +42,6 @@ class SimVehicleConfig(Strict):
     start_mode: Literal["hold", "posctl"] = "posctl"
     start_armed: bool = True
     mocap: MocapEmitterConfig = MocapEmitterConfig()
+    disturbances: bool = Field(True, description="plant disturbances (plant.quad_disturbance...)")
+    signing_key_file: str | None = Field(None, description="MAVLink2 signing key (32 B or phrase)")
+    seed: int = 0
