@@ -1,0 +1,204 @@
+"""The paper's composite backstepping controller (Section 3, spec "Controller"), four loops with
+two command filters and two multivariable finite-time disturbance observers.
+
+Loop 1 (20)-(22): ``e_p = p_L - p_Ld``, ``v_Lt = -K_p e_p + p_Ld_dot``.
+Loop 2 (23)-(30): ``e_v = v_L - v_Lt``, ``v_Lt_dot = K_p^2 e_p - K_p e_v + p_Ld_ddot``,
+``F_t = m_A0 (-K_v e_v - g e3 + v_Lt_dot) - dist_F_hat``, ``F_t,z <= eps_t`` (29),
+``q_t = -F_t/|F_t|`` (27); command filter on the sphere (28) ``omega_d = K_f q_d x q_t``,
+``q_d_dot = omega_d x q_d``; parallel thrust (31) ``P_q(F) = (q.F_t) q + m_Q l |omega|^2 q``.
+Loop 3 (32)-(35): ``gamma_e = q_d x q``, ``omega_Lt = omega_d - K_q gamma_e``,
+``omega_Ld_dot = -K_fgamma (omega_Ld - omega_Lt)``.
+Loop 4 (36)-(41): ``omega_e = omega - omega_Ld``,
+``F_sq = m_Q l (-K_omega omega_e + omega_Ld_dot - dist_M_hat)``, ``Pi_q(F) = q x F_sq``,
+``F = P_q(F) + Pi_q(F)``.
+Observers (25), (38) on ``v_L`` and ``omega`` with the force actually applied, ``F_o``.
+
+``no-do`` is the same with ``dist_F_hat = dist_M_hat = 0``. The arithmetic is written on floats
+(about 10x faster than numpy on 3-vectors; see tools/bench.py).
+"""
+
+from __future__ import annotations
+
+import math
+
+from companion.config import Config
+from companion.geometry import force_to_attitude
+from companion.types import ControlCommand, RefPoint, SlungState, Vec3
+
+from .base import saturate_force
+from .observers import FiniteTimeObserver
+
+
+def _rotate(v: Vec3, w: Vec3, h: float) -> Vec3:
+    """v rotated by the rotation vector w h (Rodrigues): keeps a unit vector unit."""
+    wx, wy, wz = w[0] * h, w[1] * h, w[2] * h
+    a = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if a < 1e-12:
+        return v
+    kx, ky, kz = wx / a, wy / a, wz / a
+    c, s = math.cos(a), math.sin(a)
+    kv = kx * v[0] + ky * v[1] + kz * v[2]
+    cx, cy, cz = ky * v[2] - kz * v[1], kz * v[0] - kx * v[2], kx * v[1] - ky * v[0]
+    return (
+        v[0] * c + cx * s + kx * kv * (1 - c),
+        v[1] * c + cy * s + ky * kv * (1 - c),
+        v[2] * c + cz * s + kz * kv * (1 - c),
+    )
+
+
+class CompositeBackstepping:
+    """Controller 'proposed' (observers on) or 'no-do' (observers off); see module docstring."""
+
+    def __init__(self, cfg: Config, observers: bool = True) -> None:
+        self.name = "proposed" if observers else "no-do"
+        self.observers = observers and cfg.controller.observer.enabled
+        self.configure(cfg)
+        self.q_d: Vec3 = (0.0, 0.0, 1.0)
+        self.omega_Ld: Vec3 = (0.0, 0.0, 0.0)
+        self.F_prev: Vec3 = (0.0, 0.0, -self.m_A0 * self.g)
+        self.do_F = FiniteTimeObserver(cfg.controller.observer, cfg.controller.observer.max_force)
+        self.do_M = FiniteTimeObserver(cfg.controller.observer, cfg.controller.observer.max_moment)
+
+    def configure(self, cfg: Config) -> None:
+        """(Re)load gains and the nominal model; the filter and observer states are kept, so a
+        gain change mid-flight is bumpless up to the change in the control law itself."""
+        v, c, gn = cfg.vehicle, cfg.controller, cfg.controller.gains
+        self.cfg = cfg
+        self.m_Q, self.l, self.g = v.quad_mass, v.cable_length, v.gravity
+        self.m_A0 = v.quad_mass + v.load_mass
+        self.k_p, self.k_v, self.k_q, self.k_w = gn.k_p, gn.k_v, gn.k_q, gn.k_omega
+        self.k_f, self.k_fg = gn.k_f, gn.k_fgamma
+        self.eps_t = c.epsilon_t
+        self.limits = cfg.limits
+        self.project = c.project_thrust
+        self.ff = c.rate_feedforward
+        self.zero_init = c.init == "zero"
+        if hasattr(self, "do_F"):
+            for do, clamp in ((self.do_F, c.observer.max_force), (self.do_M, c.observer.max_moment)):
+                do.k1, do.k2, do.clamp = c.observer.k_d1, c.observer.k_d2, clamp
+                do.bl, do.phi = c.observer.variant == "boundary-layer", c.observer.boundary_layer
+
+    # ------------------------------------------------------------------ loops 1-2
+    def _targets(self, s: SlungState, r: RefPoint) -> tuple[Vec3, Vec3, Vec3, Vec3]:
+        """e_p, e_v, F_t (after (29)) and q_t."""
+        kp, kv, m, g = self.k_p, self.k_v, self.m_A0, self.g
+        p, v, pd, vd, ad = s.p_L, s.v_L, r.p, r.v, r.a
+        epx, epy, epz = p[0] - pd[0], p[1] - pd[1], p[2] - pd[2]
+        evx = v[0] - (-kp * epx + vd[0])
+        evy = v[1] - (-kp * epy + vd[1])
+        evz = v[2] - (-kp * epz + vd[2])
+        kp2 = kp * kp
+        dF = self.do_F.d_out if self.observers else (0.0, 0.0, 0.0)
+        ftx = m * (-kv * evx + kp2 * epx - kp * evx + ad[0]) - m * dF[0]
+        fty = m * (-kv * evy + kp2 * epy - kp * evy + ad[1]) - m * dF[1]
+        ftz = m * (-kv * evz - g + kp2 * epz - kp * evz + ad[2]) - m * dF[2]
+        if ftz > self.eps_t:
+            ftz = self.eps_t
+        n = math.sqrt(ftx * ftx + fty * fty + ftz * ftz)
+        q_t = (-ftx / n, -fty / n, -ftz / n)
+        return (epx, epy, epz), (evx, evy, evz), (ftx, fty, ftz), q_t
+
+    def reset(self, state: SlungState, ref: RefPoint) -> None:
+        """Bumpless start: q_d at q_t and omega_Ld at omega_Lt (or the paper's zero start)."""
+        self.do_F.reset(state.v_L)
+        self.do_M.reset(state.omega)
+        _, _, _, q_t = self._targets(state, ref)
+        if self.zero_init:
+            self.q_d, self.omega_Ld = (0.0, 0.0, 1.0), (0.0, 0.0, 0.0)
+        else:
+            self.q_d = q_t
+            q = state.q
+            kq = self.k_q  # omega_Lt with omega_d = 0 (q_d = q_t)
+            self.omega_Ld = (
+                -kq * (q_t[1] * q[2] - q_t[2] * q[1]),
+                -kq * (q_t[2] * q[0] - q_t[0] * q[2]),
+                -kq * (q_t[0] * q[1] - q_t[1] * q[0]),
+            )
+        self.F_prev = (0.0, 0.0, -self.m_A0 * self.g)
+
+    def step(self, state: SlungState, ref: RefPoint, dt: float) -> ControlCommand:
+        q, w = state.q, state.omega
+        qx, qy, qz = q
+        wx, wy, wz = w
+        m_Q, l = self.m_Q, self.l
+        e_p, e_v, F_t, q_t = self._targets(state, ref)
+
+        # Command filter (28) on the sphere.
+        qd = self.q_d
+        kf = self.k_f
+        wdx = kf * (qd[1] * q_t[2] - qd[2] * q_t[1])
+        wdy = kf * (qd[2] * q_t[0] - qd[0] * q_t[2])
+        wdz = kf * (qd[0] * q_t[1] - qd[1] * q_t[0])
+
+        # Parallel part (31).
+        w2 = wx * wx + wy * wy + wz * wz
+        par = qx * F_t[0] + qy * F_t[1] + qz * F_t[2] + m_Q * l * w2
+
+        # Loop 3: cable direction.
+        gx, gy, gz = qd[1] * qz - qd[2] * qy, qd[2] * qx - qd[0] * qz, qd[0] * qy - qd[1] * qx
+        kq = self.k_q
+        wltx, wlty, wltz = wdx - kq * gx, wdy - kq * gy, wdz - kq * gz
+        wld = self.omega_Ld
+        kfg = self.k_fg
+        dwx, dwy, dwz = -kfg * (wld[0] - wltx), -kfg * (wld[1] - wlty), -kfg * (wld[2] - wltz)
+
+        # Loop 4: cable rate.
+        dM = self.do_M.d_out if self.observers else (0.0, 0.0, 0.0)
+        kw = self.k_w
+        ff = 1.0 if self.ff else 0.0
+        mql = m_Q * l
+        sx = mql * (-kw * (wx - wld[0]) + ff * dwx - dM[0])
+        sy = mql * (-kw * (wy - wld[1]) + ff * dwy - dM[1])
+        sz = mql * (-kw * (wz - wld[2]) + ff * dwz - dM[2])
+        Fx = par * qx + (qy * sz - qz * sy)
+        Fy = par * qy + (qz * sx - qx * sz)
+        Fz = par * qz + (qx * sy - qy * sx)
+
+        F, sat = saturate_force((Fx, Fy, Fz), self.limits)
+        if not (math.isfinite(F[0]) and math.isfinite(F[1]) and math.isfinite(F[2])):
+            raise FloatingPointError(f"controller produced a non-finite force {F}")
+        att, T = force_to_attitude(F, ref.yaw)
+        td = state.thrust_dir
+        if self.project and td is not None:
+            T = max(F[0] * td[0] + F[1] * td[1] + F[2] * td[2], self.limits.thrust_min)
+
+        # Observers: the force actually applied is the magnitude along the measured thrust axis.
+        if self.observers:
+            Fo = (T * td[0], T * td[1], T * td[2]) if td is not None else F
+            self._update_observers(state, Fo, dt)
+
+        # Propagate the filter states to the next sample.
+        self.q_d = _rotate(qd, (wdx, wdy, wdz), dt)
+        self.omega_Ld = (wld[0] + dt * dwx, wld[1] + dt * dwy, wld[2] + dt * dwz)
+        self.F_prev = F
+        return ControlCommand(
+            F=F,
+            thrust=T,
+            attitude=att,
+            e_p=e_p,
+            e_v=e_v,
+            q_d=qd,
+            omega_Ld=wld,
+            dist_F=self.dist_F_hat(),
+            dist_M=dM,
+            saturated=sat,
+        )
+
+    def dist_F_hat(self) -> Vec3:
+        d, m = self.do_F.d_out, self.m_A0
+        return (m * d[0], m * d[1], m * d[2]) if self.observers else (0.0, 0.0, 0.0)
+
+    def _update_observers(self, s: SlungState, Fo: Vec3, h: float) -> None:
+        qx, qy, qz = s.q
+        wx, wy, wz = s.omega
+        m_Q, l, m, g = self.m_Q, self.l, self.m_A0, self.g
+        w2 = wx * wx + wy * wy + wz * wz
+        rad = (qx * Fo[0] + qy * Fo[1] + qz * Fo[2] - m_Q * l * w2) / m
+        self.do_F.update(s.v_L, (rad * qx, rad * qy, rad * qz + g), h)
+        k = -1.0 / (m_Q * l)  # omega_dot nominal = -q x F_o / (m_Q l)
+        fM = (
+            k * (qy * Fo[2] - qz * Fo[1]),
+            k * (qz * Fo[0] - qx * Fo[2]),
+            k * (qx * Fo[1] - qy * Fo[0]),
+        )
+        self.do_M.update(s.omega, fM, h)

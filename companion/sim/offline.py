@@ -1,0 +1,169 @@
+"""Offline closed-loop simulation: truth plant (companion.model.plant) at the truth rate, the
+controller sampled at the control rate with zero-order hold (spec "Scenarios of the paper").
+
+Measurement noise (paper case 3) is added to ``p_L`` and ``v_L`` fed to the controller, from a
+seeded generator. The run records what the metrics and figures need, including the true lumped
+disturbances as the observers see them:
+
+    dist_F* = m_A0 v_L_dot - [(q.F) q - m_Q0 l0 |omega|^2 q + m_A0 g e3]
+    dist_M* = omega_dot + q x F / (m_Q0 l0)
+
+(nominal masses and length; with the paper's model this equals (12)-(13) plus the mass error).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.config import Config
+from companion.control.base import make_controller
+from companion.model.plant import SlungLoadPlant
+from companion.reference import make_reference
+from companion.types import SlungState
+
+
+@dataclass
+class SimRecord:
+    """Time series of one run (numpy arrays, one row per control sample)."""
+
+    t: np.ndarray
+    p_L: np.ndarray
+    p_d: np.ndarray
+    v_L: np.ndarray
+    v_d: np.ndarray
+    p_Q: np.ndarray
+    F: np.ndarray
+    thrust: np.ndarray
+    tilt_deg: np.ndarray
+    tension: np.ndarray
+    dist_F_hat: np.ndarray
+    dist_F_true: np.ndarray
+    dist_M_hat: np.ndarray
+    dist_M_true: np.ndarray
+    q: np.ndarray
+    q_d: np.ndarray
+    saturated: np.ndarray
+
+
+@dataclass
+class SimResult:
+    record: SimRecord
+    controller: str
+    scenario: str
+    wall_time_s: float
+    slack_events: int
+    min_tension_n: float
+    diverged: bool = False
+    notes: list[str] = field(default_factory=list)
+
+
+def simulate(cfg: Config, seed: int | None = None) -> SimResult:
+    sc, plant_cfg = cfg.scenario, cfg.plant
+    h = 1.0 / cfg.sim.control_rate
+    n_steps = int(round(sc.duration / h))
+    rng = random.Random(cfg.sim.seed if seed is None else seed)
+    sig_p, sig_v = sc.noise.sigma_p, sc.noise.sigma_v
+
+    ref = make_reference(sc.reference)
+    plant = SlungLoadPlant(
+        plant_cfg, disturbances=sc.disturbances, truth_rate=cfg.sim.truth_rate,
+        seed=cfg.sim.seed if seed is None else seed,
+    )
+    ic = sc.initial
+    p0 = ic.p_L if ic.p_L is not None else ref.sample(0.0).p
+    plant.reset(p0, ic.v_L, ic.q)
+    ctrl = make_controller(cfg)
+
+    m_A0 = cfg.vehicle.quad_mass + cfg.vehicle.load_mass
+    m_Ql0 = cfg.vehicle.quad_mass * cfg.vehicle.cable_length
+    g = cfg.vehicle.gravity
+
+    cols: dict[str, list] = {k: [] for k in SimRecord.__dataclass_fields__}
+    t0 = time.perf_counter()
+    diverged = False
+    notes: list[str] = []
+    for k in range(n_steps):
+        t = k * h
+        p_L, v_L = plant.p_L, plant.v_L
+        q, w = plant.q, plant.omega
+        if sig_p > 0.0 or sig_v > 0.0:
+            gs = rng.gauss
+            p_m = (p_L[0] + sig_p * gs(0, 1), p_L[1] + sig_p * gs(0, 1), p_L[2] + sig_p * gs(0, 1))
+            v_m = (v_L[0] + sig_v * gs(0, 1), v_L[1] + sig_v * gs(0, 1), v_L[2] + sig_v * gs(0, 1))
+        else:
+            p_m, v_m = p_L, v_L
+        # The quadrotor's measured state shares the load's measurement error (p_Q = p_L - l q).
+        pq, vq = plant.p_Q, plant.v_Q
+        if p_m is not p_L:
+            pq = tuple(pq[i] + p_m[i] - p_L[i] for i in range(3))
+            vq = tuple(vq[i] + v_m[i] - v_L[i] for i in range(3))
+        state = SlungState(t, p_m, v_m, q, w, pq, vq, plant.thrust_dir)
+        r = ref.sample(t)
+        if k == 0:
+            ctrl.reset(state, r)
+        try:
+            cmd = ctrl.step(state, r, h)
+        except (FloatingPointError, ValueError, ZeroDivisionError) as exc:
+            diverged = True
+            notes.append(f"t={t:.2f}s: {exc}")
+            break
+
+        # Truth of the lumped disturbances (observer frame), before the plant moves.
+        if plant.slack:
+            dF_true, dM_true = (math.nan,) * 3, (math.nan,) * 3
+        else:
+            acc, wdot = plant.true_accels()
+            Fa = plant.F
+            rad = q[0] * Fa[0] + q[1] * Fa[1] + q[2] * Fa[2] - m_Ql0 * (w[0] ** 2 + w[1] ** 2 + w[2] ** 2)
+            dF_true = tuple(m_A0 * acc[i] - rad * q[i] for i in range(3))
+            dF_true = (dF_true[0], dF_true[1], dF_true[2] - m_A0 * g)
+            qxF = (q[1] * Fa[2] - q[2] * Fa[1], q[2] * Fa[0] - q[0] * Fa[2], q[0] * Fa[1] - q[1] * Fa[0])
+            dM_true = tuple(wdot[i] + qxF[i] / m_Ql0 for i in range(3))
+
+        cols["t"].append(t)
+        cols["p_L"].append(p_L)
+        cols["p_d"].append(r.p)
+        cols["v_L"].append(v_L)
+        cols["v_d"].append(r.v)
+        cols["p_Q"].append(plant.p_Q)
+        cols["F"].append(cmd.F)
+        cols["thrust"].append(cmd.thrust)
+        td = plant.thrust_dir
+        cols["tilt_deg"].append(math.degrees(math.acos(max(-1.0, min(1.0, -td[2])))))
+        cols["tension"].append(plant.tension)
+        cols["dist_F_hat"].append(cmd.dist_F)
+        cols["dist_F_true"].append(dF_true)
+        cols["dist_M_hat"].append(cmd.dist_M)
+        cols["dist_M_true"].append(dM_true)
+        cols["q"].append(q)
+        cols["q_d"].append(cmd.q_d)
+        cols["saturated"].append(cmd.saturated)
+
+        T = cmd.thrust
+        F = cmd.F
+        nF = math.sqrt(F[0] ** 2 + F[1] ** 2 + F[2] ** 2)
+        plant.step((F[0] / nF, F[1] / nF, F[2] / nF), T, h)
+        pl = plant.p_L
+        if not all(math.isfinite(c) for c in pl) or abs(pl[0]) + abs(pl[1]) + abs(pl[2]) > 1e4:
+            diverged = True
+            notes.append(f"t={t:.2f}s: state diverged")
+            break
+    wall = time.perf_counter() - t0
+    rec = SimRecord(**{k: np.asarray(v, dtype=float) for k, v in cols.items()})
+    if plant.slack_events:
+        notes.append(f"cable went slack {plant.slack_events} time(s): the taut model's validity was left")
+    return SimResult(
+        record=rec,
+        controller=ctrl.name,
+        scenario=sc.name,
+        wall_time_s=wall,
+        slack_events=plant.slack_events,
+        min_tension_n=plant.min_tension,
+        diverged=diverged,
+        notes=notes,
+    )
