@@ -302,7 +302,8 @@ def parse_frame_of_data(
     rest = r.remaining
     short = SUFFIX.size + TRAILER.size
     long_ = short + PRECISION_TS.size
-    allowed = (short,) if ver[0] == 3 else (short, long_)
+    # 3.x has no precision timestamp, 4.1+ always has one, some 4.0 senders do.
+    allowed = (short,) if ver[0] == 3 else (long_,) if sized else (short, long_)
     if rest not in allowed:
         if rest < short:
             raise MocapParseError("truncated", f"suffix {rest} bytes")
