@@ -39,7 +39,9 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
             mod = _load(name)
         except ModuleNotFoundError:
             continue
-        p = sub.add_parser(name, help=getattr(mod, "HELP", None), description=getattr(mod, "HELP", None))
+        p = sub.add_parser(
+            name, help=getattr(mod, "HELP", None), description=getattr(mod, "HELP", None)
+        )
         mod.add_arguments(p)
         p.set_defaults(_main=mod.main)
     return parser

@@ -105,7 +105,9 @@ def resolve_config_path(name: str | Path) -> Path:
     for cand in (PACKAGE_CONFIGS / p.name, PACKAGE_CONFIGS / f"{p.name}.yaml"):
         if cand.exists():
             return cand
-    raise ConfigError(f"{name}: no such file (nor a shipped config of that name in {PACKAGE_CONFIGS})")
+    raise ConfigError(
+        f"{name}: no such file (nor a shipped config of that name in {PACKAGE_CONFIGS})"
+    )
 
 
 def _read_yaml(path: Path) -> tuple[dict[str, Any], dict[str, int]]:
@@ -166,10 +168,12 @@ def _format_error(err: dict[str, Any], path: Path | None, lines: dict[str, int])
     line = None
     for i in range(len(loc), 0, -1):
         line = lines.get(".".join(loc[:i]))
-        if line:
+        if line is not None:
             break
     where = str(path) if path else "<config>"
-    if line:
+    if line == 0:
+        where = "--set"
+    elif line:
         where += f":{line}"
     msg = err.get("msg", "invalid")
     if err.get("type") == "extra_forbidden":
@@ -179,12 +183,16 @@ def _format_error(err: dict[str, Any], path: Path | None, lines: dict[str, int])
     return f"{where}: {key}: {msg}"
 
 
-def validate(data: dict[str, Any], path: Path | None = None, lines: dict[str, int] | None = None) -> Config:
+def validate(
+    data: dict[str, Any], path: Path | None = None, lines: dict[str, int] | None = None
+) -> Config:
     try:
         return Config.model_validate(data)
     except ValidationError as exc:
         errs = [_format_error(e, path, lines or {}) for e in exc.errors()]
-        raise ConfigError(errs[0] + (f" (and {len(errs) - 1} more)" if len(errs) > 1 else "")) from exc
+        raise ConfigError(
+            errs[0] + (f" (and {len(errs) - 1} more)" if len(errs) > 1 else "")
+        ) from exc
 
 
 def load_config(path: str | Path | None, overrides: list[str] | None = None) -> Loaded:
@@ -192,6 +200,8 @@ def load_config(path: str | Path | None, overrides: list[str] | None = None) -> 
     p = resolve_config_path(path) if path is not None else None
     data, lines = _read_yaml(p) if p is not None else ({}, {})
     data = apply_overrides(data, overrides or [])
+    for item in overrides or []:  # errors in overridden keys point at the command line
+        lines[".".join(parse_override(item)[0])] = 0
     cfg = validate(data, p, lines)
     return Loaded(cfg, p, config_warnings(cfg))
 
@@ -200,7 +210,12 @@ def config_warnings(cfg: Config) -> list[str]:
     """Sensible-but-not-fatal findings: the proof's sufficient conditions, limits, rates."""
     out: list[str] = []
     g = cfg.controller.gains
-    conds = {"k_p": (g.k_p, 0.5), "k_v": (g.k_v, 2.0), "k_q": (g.k_q, 2.0), "k_omega": (g.k_omega, 1.5)}
+    conds = {
+        "k_p": (g.k_p, 0.5),
+        "k_v": (g.k_v, 2.0),
+        "k_q": (g.k_q, 2.0),
+        "k_omega": (g.k_omega, 1.5),
+    }
     for name, (val, bound) in conds.items():
         if val <= bound:
             out.append(

@@ -68,7 +68,9 @@ class SupervisorConfig(Strict):
 
 class MissionConfig(Strict):
     prestream_s: float = Field(1.2, ge=1.0)
-    blend_s: float = Field(3.0, ge=0, description="from the load's engage point into the trajectory")
+    blend_s: float = Field(
+        3.0, ge=0, description="from the load's engage point into the trajectory"
+    )
     duration: float = Field(20.0, gt=0, description="trajectory time before handing back")
     reference: ReferenceConfig = ReferenceConfig(
         kind="circle", center=(0.0, 0.0, -1.0), radius=1.0, omega=1.0, climb_rate=0.0

@@ -74,7 +74,10 @@ class CompositeBackstepping:
         self.ff = c.rate_feedforward
         self.zero_init = c.init == "zero"
         if hasattr(self, "do_F"):
-            for do, clamp in ((self.do_F, c.observer.max_force), (self.do_M, c.observer.max_moment)):
+            for do, clamp in (
+                (self.do_F, c.observer.max_force),
+                (self.do_M, c.observer.max_moment),
+            ):
                 do.k1, do.k2, do.clamp = c.observer.k_d1, c.observer.k_d2, clamp
                 do.bl, do.phi = c.observer.variant == "boundary-layer", c.observer.boundary_layer
 

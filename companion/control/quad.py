@@ -71,6 +71,11 @@ class QuadBaseline:
             self.theta = tuple(th[i] + dt * self.ki * ev[i] for i in range(3))  # type: ignore[assignment]
         e_p = tuple(state.p_L[i] - ref.p[i] for i in range(3))
         return ControlCommand(
-            F=F, thrust=T, attitude=att, e_p=e_p, e_v=ev, saturated=sat,  # type: ignore[arg-type]
+            F=F,
+            thrust=T,
+            attitude=att,
+            e_p=e_p,
+            e_v=ev,
+            saturated=sat,  # type: ignore[arg-type]
             dist_F=tuple(-m * t for t in th),  # type: ignore[arg-type]
         )

@@ -33,7 +33,9 @@ def settling_time(t: np.ndarray, err: np.ndarray, band: float = 0.1) -> float | 
     return float(t[last + 1])
 
 
-def compute_metrics(res: SimResult, steady_after: float = 5.0, do_after: float = 3.0) -> dict[str, Any]:
+def compute_metrics(
+    res: SimResult, steady_after: float = 5.0, do_after: float = 3.0
+) -> dict[str, Any]:
     r = res.record
     e = position_error(res)
     t = r.t

@@ -71,7 +71,9 @@ def simulate(cfg: Config, seed: int | None = None) -> SimResult:
 
     ref = make_reference(sc.reference)
     plant = SlungLoadPlant(
-        plant_cfg, disturbances=sc.disturbances, truth_rate=cfg.sim.truth_rate,
+        plant_cfg,
+        disturbances=sc.disturbances,
+        truth_rate=cfg.sim.truth_rate,
         seed=cfg.sim.seed if seed is None else seed,
     )
     ic = sc.initial
@@ -119,10 +121,19 @@ def simulate(cfg: Config, seed: int | None = None) -> SimResult:
         else:
             acc, wdot = plant.true_accels()
             Fa = plant.F
-            rad = q[0] * Fa[0] + q[1] * Fa[1] + q[2] * Fa[2] - m_Ql0 * (w[0] ** 2 + w[1] ** 2 + w[2] ** 2)
+            rad = (
+                q[0] * Fa[0]
+                + q[1] * Fa[1]
+                + q[2] * Fa[2]
+                - m_Ql0 * (w[0] ** 2 + w[1] ** 2 + w[2] ** 2)
+            )
             dF_true = tuple(m_A0 * acc[i] - rad * q[i] for i in range(3))
             dF_true = (dF_true[0], dF_true[1], dF_true[2] - m_A0 * g)
-            qxF = (q[1] * Fa[2] - q[2] * Fa[1], q[2] * Fa[0] - q[0] * Fa[2], q[0] * Fa[1] - q[1] * Fa[0])
+            qxF = (
+                q[1] * Fa[2] - q[2] * Fa[1],
+                q[2] * Fa[0] - q[0] * Fa[2],
+                q[0] * Fa[1] - q[1] * Fa[0],
+            )
             dM_true = tuple(wdot[i] + qxF[i] / m_Ql0 for i in range(3))
 
         cols["t"].append(t)
@@ -156,7 +167,9 @@ def simulate(cfg: Config, seed: int | None = None) -> SimResult:
     wall = time.perf_counter() - t0
     rec = SimRecord(**{k: np.asarray(v, dtype=float) for k, v in cols.items()})
     if plant.slack_events:
-        notes.append(f"cable went slack {plant.slack_events} time(s): the taut model's validity was left")
+        notes.append(
+            f"cable went slack {plant.slack_events} time(s): the taut model's validity was left"
+        )
     return SimResult(
         record=rec,
         controller=ctrl.name,
