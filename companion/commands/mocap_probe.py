@@ -110,6 +110,10 @@ async def _run(args: argparse.Namespace) -> int:
     from companion.config.runtime import MocapConfig
 
     fmt = args.format
+    if fmt == "natnet" and args.server is None and args.natnet_version is None:
+        # Multicast frames do not carry the version and nobody asked the server for it.
+        print("mocap-probe: natnet needs --server or --natnet-version", file=sys.stderr)
+        return 2
     queue: asyncio.Queue[TrackedFrame] = asyncio.Queue()
     try:
         cfg = MocapConfig(

@@ -43,6 +43,7 @@ class FrameTransform:
 
     axes: str = "ned"
     yaw_offset_deg: float = 0.0
+    _p: Mat3 = field(init=False, repr=False, compare=False)
     _m: Mat3 = field(init=False, repr=False, compare=False)
     _qyaw: Quat = field(init=False, repr=False, compare=False)
 
@@ -57,6 +58,7 @@ class FrameTransform:
         m = tuple(
             tuple(sum(rz[i][k] * p[k][j] for k in range(3)) for j in range(3)) for i in range(3)
         )
+        object.__setattr__(self, "_p", p)
         object.__setattr__(self, "_m", m)
         object.__setattr__(self, "_qyaw", (math.cos(psi / 2), 0.0, 0.0, math.sin(psi / 2)))
 
@@ -75,7 +77,7 @@ class FrameTransform:
 
     def quaternion(self, q: Quat) -> Quat:
         """Body->mocap-world quaternion (w, x, y, z) -> body FRD -> NED, w >= 0."""
-        p = axis_matrix(self.axes)
+        p = self._p
         w, x, y, z = q
         v = (
             p[0][0] * x + p[0][1] * y + p[0][2] * z,

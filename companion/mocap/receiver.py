@@ -87,6 +87,9 @@ class TrackedFrame:
 
 @dataclass(slots=True)
 class ReceiverStats:
+    """Counters since start. ``gaps`` counts sequence numbers skipped when a newer frame arrived
+    (a late frame filling a gap is counted in ``reordered``, not subtracted from ``gaps``)."""
+
     received: int = 0
     accepted: int = 0
     malformed: dict[str, int] = field(default_factory=dict)
@@ -204,6 +207,8 @@ class MocapReceiver:
             sock.close()
             raise
         self._transport = transport  # type: ignore[assignment]
+        if self.natnet_multicast and self.cfg.natnet_version is None:
+            log.warning("NatNet multicast without natnet_version: frames cannot be parsed")
         if self._server is not None:
             self._send(encode_connect())
             self._keepalive = loop.create_task(self._keepalive_loop())
