@@ -103,3 +103,18 @@ def test_transform_is_applied_to_velocity_and_pose():
     f = parse_qslm(data, FrameTransform("ned", 90.0))
     assert f.bodies[0].p == pytest.approx((0.0, 1.0, 0.0), abs=1e-7)
     assert f.bodies[0].vel == pytest.approx((0.0, 1.0, 0.0), abs=1e-7)
+
+
+def test_interop_with_simulated_vehicle_emitter():
+    emitter = pytest.importorskip("companion.vehicle.emitter")
+    data = emitter.encode_qslm(
+        9,
+        2_000_000,
+        [
+            emitter.BodySample(1, (0.1, 0.2, -1.0), (1.0, 0.0, 0.0, 0.0), v=(0.0, 0.5, 0.0)),
+            emitter.BodySample(2, (0.1, 0.2, -0.4), (1.0, 0.0, 0.0, 0.0), valid=False),
+        ],
+    )
+    f = parse_qslm(data)
+    assert f.seq == 9 and f.t_sender == pytest.approx(2.0)
+    assert f.bodies[0].vel == pytest.approx((0.0, 0.5, 0.0)) and not f.bodies[1].valid
