@@ -139,6 +139,20 @@ class FlightStateMachine:
         if not ok and self.phase == Phase.REQUEST_MODE:
             self._f.mode_refused = True
 
+    @property
+    def end_requested(self) -> bool:
+        return self._end_request is not None
+
+    def abort_now(self, now: float, reason: str) -> None:
+        """End in ABORT at once, streaming nothing (e.g. the autopilot's set-up was refused)."""
+        if not self.terminal:
+            self._go(now, Phase.ABORT, reason)
+
+    def stop_now(self, now: float, reason: str) -> None:
+        """End in DONE at once, streaming nothing (second operator stop)."""
+        if not self.terminal:
+            self._go(now, Phase.DONE, reason)
+
     def request_end(self, reason: str) -> None:
         """Operator stop (SIGINT/SIGTERM) or --duration: hand back if flying, else finish."""
         if self._end_request is None:

@@ -115,6 +115,10 @@ class Supervisor:
         self.level, self.reason = level, reason
         return Health(level, reason)
 
+    def force_abort(self, now: float, reason: str) -> None:
+        """Abort from outside the checks (e.g. the controller failed on this state)."""
+        self._set(now, ABORT, reason)
+
     def reset(self, now: float) -> None:
         """Forget a (pre-engagement) abort: a new attempt starts healthy."""
         self._t_slack = None
@@ -150,7 +154,10 @@ class Supervisor:
         tension: float | None,
     ) -> tuple[str, str]:
         if not link_alive:
-            return STOP, "autopilot heartbeat lost"
+            return (
+                STOP,
+                "autopilot heartbeat lost" if self.t_last_valid else "no autopilot heartbeat",
+            )
         if est is not None and est.valid:
             self.t_last_valid = est.t
         age = math.inf if self.t_last_valid is None else now - self.t_last_valid

@@ -1,0 +1,142 @@
+"""``companion run --config FILE``: fly the slung load (mocap in, SET_ATTITUDE_TARGET out).
+
+Exit codes: 0 flight ended normally (mission complete, pilot took over, operator stop),
+2 bad config / environment / autopilot set-up (nothing flown, one ``error:`` line on stderr),
+3 the flight was aborted by the supervisor (and handed back).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from companion.config import ConfigError, apply_overrides, load_config, resolve_config_path
+
+HELP = "fly: mocap in, composite controller, MAVLink attitude set points out (PX4 / ArduPilot)"
+
+# Values that must come from the deployment file (or --set), never from the simulator defaults:
+# flying a real vehicle with the paper's 0.21 kg default mass would be dangerous.
+REQUIRED_FOR_FLIGHT = (
+    "vehicle.quad_mass",
+    "vehicle.load_mass",
+    "vehicle.cable_length",
+    "thrust_model.hover_throttle",
+)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", required=True, metavar="FILE", help="deployment YAML")
+    p.add_argument("--mavlink", metavar="URL", help="override mavlink.url (udpin:/udpout:/serial)")
+    p.add_argument("--mocap-listen", metavar="HOST:PORT", help="override mocap.listen")
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), help="override mavlink.autopilot")
+    p.add_argument("--set", action="append", default=[], metavar="dotted.key=value")
+    p.add_argument("--dry-run", action="store_true", help="compute and log, send nothing")
+    p.add_argument("--duration", type=float, metavar="S", help="stop (hand back) after S seconds")
+    p.add_argument("--log", metavar="FILE", help="flight log CSV (default runtime.log_dir/...)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+
+
+def _overrides(args: argparse.Namespace) -> list[str]:
+    out = list(args.set)
+    # Flags win over --set and the file; quote URLs so YAML keeps them strings.
+    if args.mavlink:
+        out.append(f"mavlink.url={json.dumps(args.mavlink)}")
+    if args.mocap_listen:
+        out.append(f"mocap.listen={json.dumps(args.mocap_listen)}")
+    if args.autopilot:
+        out.append(f"mavlink.autopilot={args.autopilot}")
+    if args.dry_run:
+        out.append("runtime.dry_run=true")
+    return out
+
+
+def _missing_for_flight(path: Path | None, overrides: list[str]) -> str | None:
+    data: Any = {}
+    if path is not None:
+        data = yaml.safe_load(path.read_text()) or {}
+    data = apply_overrides(data, overrides)
+    for key in REQUIRED_FOR_FLIGHT:
+        node = data
+        for part in key.split("."):
+            node = node.get(part) if isinstance(node, dict) else None
+        if node is None:
+            return key
+    return None
+
+
+class _StartupBuffer(logging.Handler):
+    """Holds log records until start-up succeeded, so a failed start prints one line only."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+
+def main(args: argparse.Namespace) -> int:
+    from companion.runtime.loop import Runtime, StartupError
+
+    overrides = _overrides(args)
+    try:
+        loaded = load_config(args.config, overrides)
+        missing = _missing_for_flight(resolve_config_path(args.config), overrides)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.duration is not None and not args.duration > 0:
+        print(f"error: --duration {args.duration}: must be > 0", file=sys.stderr)
+        return 2
+    if missing is not None:
+        print(
+            f"error: {loaded.path}: {missing}: missing; required for flight (no default: "
+            "measure it for this vehicle)",
+            file=sys.stderr,
+        )
+        return 2
+    cfg = loaded.config
+
+    root = logging.getLogger()
+    root.setLevel(logging.DEBUG if args.verbose else logging.INFO)
+    stream = logging.StreamHandler(sys.stderr)
+    stream.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    buffer = _StartupBuffer()
+    root.addHandler(buffer)
+
+    def report(line: str) -> None:
+        # First report line = start-up succeeded: release what was logged meanwhile.
+        if buffer in root.handlers:
+            root.removeHandler(buffer)
+            root.addHandler(stream)
+            for r in buffer.records:
+                stream.handle(r)
+        print(line, file=sys.stderr if args.json else sys.stdout, flush=True)
+
+    for w in loaded.warnings:
+        logging.getLogger("companion.config").warning("%s: %s", loaded.path, w)
+    rt = Runtime(cfg, log_path=args.log, duration=args.duration, report=report)
+    try:
+        result = asyncio.run(rt.run())
+    except StartupError as exc:
+        root.removeHandler(buffer)
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        root.removeHandler(buffer)
+        root.removeHandler(stream)
+    if rt.refusal is not None:
+        print(f"error: {rt.refusal}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(result.summary, default=str))
+    return result.exit_code

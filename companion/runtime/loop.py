@@ -1,0 +1,555 @@
+"""The flight runtime: one asyncio :class:`Runtime` that wires mocap, estimator, controller, set-point
+converter, supervisor, state machine, MAVLink link and flight log together.
+
+Each control cycle (clock tick at ``runtime.rate_hz`` with absolute deadlines, or one per mocap
+frame when ``runtime.trigger == "mocap"``):
+
+    estimate -> supervisor.assess -> state machine -> reference -> controller -> set point
+    -> supervisor.gate -> send -> flight-log row -> on_cycle hooks
+
+The control math lives in the pure modules; this module only moves data and keeps time.
+Extension points (watchdog pings, gain reload, telemetry): ``on_cycle`` / ``on_transition`` hook
+lists, and every component is an attribute built by a ``_make_*`` method, so a later feature can
+rebuild one without touching the loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import signal
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from companion.config import Config
+from companion.control.base import Controller, make_controller
+from companion.control.setpoint import SetpointConverter
+from companion.reference import Blended, Offset, Reference, make_reference
+from companion.types import ControlCommand, Quat, RefPoint, Vec3
+
+from .estimation import Estimate, Estimator, cable_tension, thrust_dir_of
+from .flightlog import CycleRecord, FlightLog, summary_line
+from .statemachine import CONTROL, HOLD, HOVER, FlightStateMachine, Inputs, Phase, Transition
+from .supervisor import SafeSetpoint, Supervisor
+
+log = logging.getLogger(__name__)
+
+EXIT_OK = 0
+EXIT_CONFIG = 2  # bad config / environment / autopilot set-up: nothing was flown
+EXIT_ABORT = 3  # the flight ended in an abort (handed back)
+
+# An over-long gap between control steps (e.g. after a stall) is not integrated as one step.
+MAX_DT_PERIODS = 3.0
+GUID_OPTIONS_THRUST_BIT = 8  # ArduPilot: attitude-target thrust is thrust, not a climb rate
+
+
+class StartupError(Exception):
+    """A problem found before anything was sent; ``str()`` is one line naming it."""
+
+
+class PreflightRefusal(Exception):
+    """The autopilot is not set up for the companion (e.g. ArduPilot GUID_OPTIONS)."""
+
+
+@dataclass
+class RunResult:
+    exit_code: int
+    summary: dict[str, Any]
+    transitions: list[Transition] = field(default_factory=list)
+
+
+def _udpin_address(url: str) -> tuple[str, int] | None:
+    for prefix in ("udpin:", "udp:"):
+        if url.startswith(prefix):
+            host, _, port = url[len(prefix) :].rpartition(":")
+            try:
+                return host or "0.0.0.0", int(port)
+            except ValueError:
+                return None
+    return None
+
+
+def _check_udp_free(addr: tuple[str, int], what: str) -> None:
+    """pymavlink binds udpin with SO_REUSEADDR, which silently shares a busy port: check first."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(addr)
+    except OSError as exc:
+        raise StartupError(
+            f"{what} {addr[0]}:{addr[1]}: cannot bind: {exc.strerror or exc}"
+        ) from exc
+    finally:
+        s.close()
+
+
+class Runtime:
+    """``await Runtime(cfg).run()`` flies one flight and returns a :class:`RunResult`."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        *,
+        log_path: str | Path | None = None,
+        duration: float | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        report: Callable[[str], None] = print,
+    ) -> None:
+        self.cfg = cfg
+        self.dry_run = cfg.runtime.dry_run
+        self.duration = duration
+        self.clock = clock
+        self.report = report
+        self.log_path = Path(log_path) if log_path is not None else self._default_log_path()
+        self.on_cycle: list[Callable[[CycleRecord], None]] = []
+        self.on_transition: list[Callable[[Transition], None]] = []
+        self.period = 1.0 / cfg.runtime.rate_hz
+        self.estimator = Estimator(cfg)
+        self.supervisor = Supervisor(cfg)
+        self.sm = FlightStateMachine(cfg, dry_run=self.dry_run)
+        self.controller: Controller = make_controller(cfg)
+        self.converter = SetpointConverter(cfg)
+        self.mission: Reference | None = None
+        self.mocap: Any = None
+        self.link: Any = None
+        self.flightlog: FlightLog | None = None
+        self.preflight_ok = self.dry_run or cfg.mavlink.autopilot != "ardupilot"
+        self.refusal: str | None = None
+        self.late_cycles = 0
+        self.skipped_ticks = 0
+        self.cycles = 0
+        self._t_start = 0.0
+        self._t_last_step: float | None = None
+        self._last_frame: Any = None
+        self._F_applied: Vec3 | None = None
+        self._tasks: set[asyncio.Task[Any]] = set()
+        self._frame_event: asyncio.Event | None = None
+        self._stop_hard = False
+        self._n_transitions = 0
+        self._preflight_started = False
+
+    # -- construction ----------------------------------------------------------------------------
+    def _default_log_path(self) -> Path:
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        return Path(self.cfg.runtime.log_dir) / f"flight-{stamp}.csv"
+
+    def _make_mocap(self) -> Any:
+        from companion.mocap import MocapReceiver
+
+        return MocapReceiver(self.cfg.mocap, self.clock, on_frame=self._on_frame)
+
+    def _make_link(self) -> Any:
+        from companion.mavlink import MavLink, SigningKeyError
+
+        try:
+            return MavLink(self.cfg.mavlink, self.clock)
+        except SigningKeyError as exc:
+            raise StartupError(f"mavlink.signing_key_file: {exc}") from exc
+
+    def _make_mission(self, p_L0: Vec3) -> Reference:
+        """Blend from the load's engage point into the configured trajectory (offset to start at
+        the load when ``mission.relative``), so engaging never steps the reference."""
+        m = self.cfg.mission
+        target: Reference = make_reference(m.reference)
+        if m.relative:
+            p0 = target.sample(0.0).p
+            target = Offset(target, (p_L0[0] - p0[0], p_L0[1] - p0[1], p_L0[2] - p0[2]))
+        return Blended(p_L0, target, m.blend_s)
+
+    async def open(self) -> None:
+        """Bind the sockets and open the link; :class:`StartupError` (nothing sent) on failure."""
+        cfg = self.cfg
+        if not self.dry_run:
+            link = self._make_link()  # reads the signing key: fails before any socket exists
+            addr = _udpin_address(cfg.mavlink.url)
+            if addr is not None:
+                _check_udp_free(addr, "mavlink.url")
+        self.mocap = self._make_mocap()
+        try:
+            await self.mocap.start()
+        except (OSError, ValueError) as exc:
+            self.mocap.close()
+            why = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+            raise StartupError(f"mocap.listen {cfg.mocap.listen}: cannot bind: {why}") from exc
+        if not self.dry_run:
+            try:
+                await link.start()
+            except (OSError, ValueError) as exc:
+                self.mocap.close()
+                link.close()
+                raise StartupError(f"mavlink.url {cfg.mavlink.url}: cannot open: {exc}") from exc
+            self.link = link
+            self.link.add_mode_listener(self._on_mode_change)
+        try:
+            self.flightlog = FlightLog(self.log_path)
+        except OSError as exc:
+            self.close()
+            raise StartupError(f"runtime.log_dir: cannot write {self.log_path}: {exc}") from exc
+
+    def close(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        if self.link is not None:
+            self.link.close()
+        if self.mocap is not None:
+            self.mocap.close()
+        if self.flightlog is not None:
+            self.flightlog.close()
+
+    def startup_report(self) -> list[str]:
+        c = self.cfg
+        lines = [
+            f"companion run: {c.mavlink.autopilot} via {c.mavlink.url}"
+            + (" (signed)" if c.mavlink.signing_key_file else "")
+            + (" [DRY RUN: MAVLink not opened, nothing is sent]" if self.dry_run else ""),
+            f"  mocap: {c.mocap.format} on {c.mocap.listen} from {', '.join(c.mocap.allow_from)}"
+            f" (vehicle {c.mocap.bodies.vehicle}, load {c.mocap.bodies.load})",
+            f"  control: {c.controller.type} at {c.runtime.rate_hz:g} Hz"
+            f" ({'per mocap frame' if c.runtime.trigger == 'mocap' else 'clock'}),"
+            f" mission {c.mission.reference.kind} {c.mission.duration:g} s,"
+            f" hand back to {c.mavlink.handback_mode}",
+            f"  vehicle: m_Q {c.vehicle.quad_mass} kg, m_L {c.vehicle.load_mass} kg,"
+            f" l {c.vehicle.cable_length} m; log {self.log_path}",
+        ]
+        return lines
+
+    # -- callbacks from the I/O modules ----------------------------------------------------------
+    def _on_frame(self, frame: Any) -> None:
+        if self._frame_event is not None:
+            self._frame_event.set()
+
+    def _on_mode_change(self, ev: Any) -> None:
+        log.info(
+            "autopilot mode %s -> %s (%s)",
+            ev.old_mode,
+            ev.new_mode,
+            "armed" if ev.armed else "disarmed",
+        )
+
+    def request_stop(self, reason: str) -> None:
+        """Operator stop: hand back if flying; a second request stops streaming at once."""
+        if self.sm.end_requested:
+            log.warning("second stop request: stopping now")
+            self._stop_hard = True
+        self.sm.request_end(reason)
+        if self._frame_event is not None:
+            self._frame_event.set()
+
+    def _spawn(self, coro: Any, name: str) -> None:
+        task = asyncio.get_running_loop().create_task(coro, name=name)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _request_mode(self, name: str) -> None:
+        ok = await self.link.set_mode(name)
+        self.sm.on_mode_result(self.clock(), ok)
+        if not ok:
+            log.error("autopilot refused mode %s", name)
+
+    async def _handback(self, name: str) -> None:
+        ok = await self.link.set_mode(name)
+        if not ok:
+            log.error("hand-back to %s not acknowledged; the stream stops anyway", name)
+
+    async def _arm(self) -> None:
+        if not await self.link.arm(True):
+            log.error("arming refused")
+
+    async def _preflight(self) -> None:
+        """ArduPilot flies attitude targets with thrust only when GUID_OPTIONS has bit 3."""
+        value = await self.link.read_param("GUID_OPTIONS")
+        if value is None:
+            self.refusal = (
+                "ArduPilot did not answer reading GUID_OPTIONS; refusing to engage (attitude-target "
+                "thrust would be a climb rate unless bit 3 is set)"
+            )
+        elif not int(value) & GUID_OPTIONS_THRUST_BIT:
+            self.refusal = (
+                f"ArduPilot GUID_OPTIONS = {int(value)} lacks bit 3 (value 8): thrust would be read "
+                f"as a climb rate; set GUID_OPTIONS = {int(value) | 8} and retry. Refusing to engage"
+            )
+        else:
+            log.info("GUID_OPTIONS = %d: thrust is thrust", int(value))
+            self.preflight_ok = True
+
+    # -- the cycle ---------------------------------------------------------------------------------
+    def _fresh_attitude(self, now: float) -> Quat | None:
+        att = self.link.attitude if self.link is not None else None
+        if att is None or now - att.t_recv > self.cfg.runtime.attitude_fresh_s:
+            return None
+        return att.q
+
+    def cycle(self, now: float, late: bool = False) -> CycleRecord:
+        """One control cycle at monotonic time ``now``; sends at most one set point."""
+        cfg, sm, sup = self.cfg, self.sm, self.supervisor
+        link = self.link
+        link_alive = self.dry_run or link.autopilot_alive(now)
+        mode = link.status.mode if link is not None else "dry-run"
+        in_mode = link.in_companion_mode() if link is not None else False
+        armed = link.status.armed if link is not None else True
+        att = self._fresh_attitude(now)
+        tdir = thrust_dir_of(att) if att is not None else None
+
+        frame = self.mocap.latest
+        new_frame = frame is not None and frame is not self._last_frame
+        est: Estimate | None
+        if new_frame:
+            est = self.estimator.update(frame, tdir)
+            self._last_frame = frame
+        else:
+            est = self.estimator.last
+            if est is not None and est.state is not None:
+                est.state.thrust_dir = tdir
+        st = est.state if est is not None else None
+        tension = None
+        if st is not None and self._F_applied is not None:
+            v = cfg.vehicle
+            tension = cable_tension(st, self._F_applied, v.quad_mass, v.load_mass, v.cable_length)
+
+        health = sup.assess(now, est, link_alive, sm.engaged, tension)
+        if self.refusal is not None:
+            sm.abort_now(now, self.refusal)
+        if not self.preflight_ok and not self._preflight_started and link_alive and link:
+            self._preflight_started = True
+            self._spawn(self._preflight(), "preflight")
+        level = health.level
+        if not self.preflight_ok and sm.phase in (Phase.WAIT_LINK, Phase.WAIT_MOCAP):
+            level = "wait"  # no pre-stream before the autopilot's set-up is known to be right
+        if self._stop_hard:
+            sm.stop_now(now, "stopped by operator")
+        act = sm.step(Inputs(now, link_alive, in_mode, armed, level, health.reason, mode))
+        if act.request_mode and link is not None:
+            self._spawn(self._request_mode(act.request_mode), "set_mode")
+        if act.arm and link is not None:
+            self._spawn(self._arm(), "arm")
+        if act.handback and link is not None:
+            self._spawn(self._handback(act.handback), "handback")
+
+        rec = CycleRecord(now - self._t_start, sm.phase.value, health.level, mode, armed, late=late)
+        ref: RefPoint | None = None
+        cmd: ControlCommand | None = None
+        safe: SafeSetpoint | None = None
+        stream = act.stream
+        if act.engage and st is not None:
+            self.mission = self._make_mission(st.p_L)
+            self.controller.reset(st, self.mission.sample(0.0))
+            self._t_last_step = None
+            log.info(
+                "engaged at load (%.2f, %.2f, %.2f); controller reset from the current state",
+                *st.p_L,
+            )
+        if stream == CONTROL and (st is None or self.mission is None or health.level != "ok"):
+            stream = HOLD
+        if stream == CONTROL:
+            assert st is not None and self.mission is not None
+            ref = self.mission.sample(sm.mission_time(now))
+            dt = self.period if self._t_last_step is None else now - self._t_last_step
+            dt = min(max(dt, 1e-4), MAX_DT_PERIODS * self.period)
+            self._t_last_step = now
+            try:
+                cmd = self.controller.step(st, ref, dt)
+                sp = self.converter.convert(cmd, att if cfg.controller.project_thrust else None)
+                safe = sup.gate(sp)
+                if safe is None:
+                    raise FloatingPointError(f"non-finite set point {sp}")
+            except (FloatingPointError, ValueError, ZeroDivisionError) as exc:
+                log.error("controller failure: %s", exc)
+                sup.force_abort(now, f"implausible state: {exc}")
+                safe = sup.last_safe
+        elif stream == HOLD:
+            safe = sup.last_safe
+        elif stream == HOVER:
+            q_hover = att
+            if q_hover is None and frame is not None and frame.vehicle is not None:
+                q_hover = frame.vehicle.quat
+            safe = sup.gate(self.converter.hover(q_hover or (1.0, 0.0, 0.0, 0.0)))
+        else:
+            safe = None
+
+        sent = False
+        if safe is not None and not self.dry_run and link is not None:
+            try:
+                link.send_attitude_target(link.time_boot_ms(), safe.q, safe.thrust)
+                sent = True
+            except ValueError as exc:  # the link's own last check: never send a bad set point
+                log.error("set point not sent: %s", exc)
+        t_sent = self.clock()
+        if safe is not None:
+            td = tdir if tdir is not None else None
+            if td is not None:
+                self._F_applied = (
+                    td[0] * safe.thrust_n,
+                    td[1] * safe.thrust_n,
+                    td[2] * safe.thrust_n,
+                )
+            elif cmd is not None:
+                self._F_applied = cmd.F
+            else:
+                self._F_applied = (0.0, 0.0, -safe.thrust_n)
+
+        # Everything below is bookkeeping, after the set point has left.
+        if est is not None:
+            rec.seq = est.seq
+            rec.mocap_age = now - est.t
+            rec.cable_len = est.cable_length
+            rec.flags = est.flags()
+        if st is not None:
+            rec.p_L, rec.v_L, rec.q, rec.omega = st.p_L, st.v_L, st.q, st.omega
+            rec.p_Q, rec.v_Q = st.p_Q, st.v_Q
+        rec.tension = tension
+        if ref is not None:
+            rec.p_ref, rec.v_ref = ref.p, ref.v
+        if cmd is not None:
+            rec.e_p, rec.e_v, rec.F = cmd.e_p, cmd.e_v, cmd.F
+            rec.dist_F, rec.dist_M = cmd.dist_F, cmd.dist_M
+        if safe is not None:
+            rec.sp_q, rec.sp_thrust, rec.sp_thrust_n = safe.q, safe.thrust, safe.thrust_n
+            rec.sp_tilt_deg, rec.sp_clamped = safe.tilt_deg, safe.modified
+        rec.sent = sent
+        if sent and new_frame:
+            rec.latency_ms = (t_sent - frame.t_recv) * 1e3
+        rec.cycle_ms = (t_sent - now) * 1e3
+        if self.flightlog is not None:
+            self.flightlog.write(rec)
+        self.cycles += 1
+        while self._n_transitions < len(sm.transitions):
+            tr = sm.transitions[self._n_transitions]
+            self._n_transitions += 1
+            for cb in self.on_transition:
+                cb(tr)
+        for cb in self.on_cycle:
+            cb(rec)
+        return rec
+
+    # -- loops -----------------------------------------------------------------------------------
+    async def _clock_loop(self) -> None:
+        """Absolute deadlines on the monotonic clock; missed ticks are skipped, never bunched."""
+        period = self.period
+        deadline = self.clock() + period
+        while not self.sm.terminal:
+            delay = deadline - self.clock()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            now = self.clock()
+            lateness = now - deadline
+            late = lateness > 0.5 * period
+            if late:
+                self.late_cycles += 1
+            if lateness >= period:
+                missed = int(lateness / period)
+                self.skipped_ticks += missed
+                deadline += missed * period
+            self.cycle(now, late)
+            deadline += period
+
+    async def _mocap_loop(self) -> None:
+        """One cycle per new mocap frame; without frames a cycle every mocap_hold_s / 2 so the
+        supervisor still notices the loss."""
+        ev = self._frame_event
+        assert ev is not None
+        idle = max(self.period, 0.5 * self.cfg.supervisor.mocap_hold_s)
+        min_gap = 1.0 / 500.0  # never faster than the highest configured rate
+        last = -math.inf
+        while not self.sm.terminal:
+            try:
+                await asyncio.wait_for(ev.wait(), idle)
+            except asyncio.TimeoutError:
+                pass
+            ev.clear()
+            now = self.clock()
+            if now - last < min_gap:
+                await asyncio.sleep(min_gap - (now - last))
+                now = self.clock()
+            last = now
+            self.cycle(now)
+
+    async def _duration_guard(self, seconds: float) -> None:
+        await asyncio.sleep(seconds)
+        self.request_stop(f"--duration {seconds:g} s reached")
+
+    async def run(self, install_signals: bool = True) -> RunResult:
+        """Open, fly until the state machine ends (or the operator stops it), close, summarise."""
+        loop = asyncio.get_running_loop()
+        self._frame_event = asyncio.Event()
+        await self.open()
+        for line in self.startup_report():
+            self.report(line)
+        installed: list[int] = []
+        if install_signals:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    loop.add_signal_handler(sig, self.request_stop, f"{sig.name} received")
+                    installed.append(sig)
+                except (NotImplementedError, RuntimeError):
+                    pass
+        self._t_start = self.clock()
+        if self.duration is not None:
+            self._spawn(self._duration_guard(self.duration), "duration")
+        try:
+            if self.cfg.runtime.trigger == "mocap":
+                await self._mocap_loop()
+            else:
+                await self._clock_loop()
+            # Let an in-flight hand-back request finish (bounded) before the link closes.
+            pending = [t for t in self._tasks if t.get_name() in ("handback", "set_mode")]
+            if pending:
+                await asyncio.wait(pending, timeout=1.0)
+        finally:
+            for sig in installed:
+                loop.remove_signal_handler(sig)
+            summary = self.summary()
+            self.close()
+        self.report(summary_line(summary))
+        code = EXIT_OK
+        if self.refusal is not None:
+            code = EXIT_CONFIG
+        elif self.sm.phase == Phase.ABORT:
+            code = EXIT_ABORT
+        summary["exit_code"] = code
+        return RunResult(code, summary, list(self.sm.transitions))
+
+    def summary(self) -> dict[str, Any]:
+        ms = self.mocap.stats if self.mocap is not None else None
+        extra: dict[str, Any] = {
+            "result": self.sm.phase.value,
+            "reason": self.sm.final_reason,
+            "aborts": self.sm.aborts,
+            "holds": self.supervisor.counts["hold"],
+            "skipped_ticks": self.skipped_ticks,
+            "rate_hz": self.cfg.runtime.rate_hz,
+            "transitions": [
+                {
+                    "t": round(t.t - self._t_start, 3),
+                    "from": t.old.value,
+                    "to": t.new.value,
+                    "why": t.reason,
+                }
+                for t in self.sm.transitions
+            ],
+            "supervisor_events": [
+                {"t": round(e.t - self._t_start, 3), "to": e.new, "why": e.reason}
+                for e in self.supervisor.events[-50:]
+            ],
+        }
+        if ms is not None:
+            extra.update(
+                {
+                    "mocap_received": ms.received,
+                    "mocap_accepted": ms.accepted,
+                    "mocap_malformed": dict(ms.malformed),
+                    "mocap_rejected_source": ms.rejected_source,
+                    "mocap_drops": ms.gaps,
+                    "mocap_reordered": ms.reordered,
+                    "mocap_duplicates": ms.duplicates,
+                }
+            )
+        if self.link is not None:
+            ls = self.link.stats()
+            extra["mavlink_sent"] = ls.get("sent", {})
+            extra["mavlink_bad_packets"] = ls.get("bad_packets", 0)
+        assert self.flightlog is not None
+        return self.flightlog.summary(**extra)

@@ -1,0 +1,105 @@
+# Flight deployment: ArduPilot Copter (GUIDED) + motion capture, the paper's experimental load
+# (Section 5): 0.05 kg on a 0.4 m cable, experiment gains K_p 0.6, K_v 1.2, K_q 4.6, K_omega 12,
+# K_d1 5.5, K_d2 7.2, K_f 10 (K_fgamma is not given; 15 is the project's tested value).
+#
+#   companion check-config configs/ardupilot_mocap.yaml
+#   companion run --config configs/ardupilot_mocap.yaml [--dry-run]
+#
+# ArduPilot side: GUID_OPTIONS bit 3 (value 8) set so attitude-target thrust is thrust, not a
+# climb rate (the app reads it and refuses to engage otherwise); GUID_TIMEOUT 3 s (default);
+# EKF3 fed by mocap (VISO_TYPE 1, EK3_SRC1_* 6); MOT_THST_HOVER measured. A serial port to the
+# flight controller's TELEM2 (SERIAL2_PROTOCOL 2) is the usual link, e.g. url: /dev/ttyAMA0,921600;
+# below, a mavlink-router / MAVProxy UDP output to 127.0.0.1:14551.
+# The pilot arms and takes off in Loiter; the app pre-streams, switches to GUIDED, flies the
+# mission and hands back to Loiter. Switching modes on the RC takes over at once.
+
+vehicle:
+  # !!! SET THIS: take-off mass of YOUR quadrotor without the load, kg (battery included). !!!
+  # The value below is a placeholder; the controller's thrust is wrong by the same factor.
+  quad_mass: 1.0
+  load_mass: 0.05       # the paper's experimental load, kg
+  cable_length: 0.4     # m, hook to the load's centre of mass
+  gravity: 9.81
+
+controller:
+  type: proposed
+  gains: {k_p: 0.6, k_v: 1.2, k_q: 4.6, k_omega: 12.0, k_f: 10.0, k_fgamma: 15.0}
+  # boundary-layer: the paper's super-twisting observer with e/|e| smoothed inside phi, so mocap
+  # noise does not random-walk the estimates (set variant: super-twisting for the paper's form).
+  observer: {enabled: true, k_d1: 5.5, k_d2: 7.2, variant: boundary-layer, boundary_layer: 0.05}
+  epsilon_t: -0.5
+  init: input
+  project_thrust: true  # thrust magnitude on the measured body axis when the attitude is fresh
+
+limits:
+  # thrust_max: above (quad_mass + load_mass) * 9.81 with margin, below what the rotors give.
+  thrust_max: 20.0      # N
+  thrust_min: 2.0       # N
+  tilt_max_deg: 30.0
+  saturate: true
+
+thrust_model:
+  kind: linear          # throttle = hover_throttle * T / ((quad_mass + load_mass) g)
+  hover_throttle: 0.5   # !!! SET THIS: ArduPilot MOT_THST_HOVER of this vehicle with the load !!!
+  throttle_min: 0.08
+  throttle_max: 0.9
+
+mocap:
+  format: qslm
+  listen: 127.0.0.1:15005     # the mocap bridge sends QSLM datagrams here
+  allow_from: [127.0.0.1]
+  bodies: {vehicle: 1, load: 2}
+  axes: ned
+  rcvbuf_bytes: 1048576
+
+mavlink:
+  url: udpin:127.0.0.1:14551  # mavlink-router / MAVProxy --out 127.0.0.1:14551
+  autopilot: ardupilot
+  source_system: 1
+  source_component: 195       # MAV_COMP_ID_ONBOARD_COMPUTER (MAVSDK's default for a companion)
+  target_system: 1
+  target_component: 1
+  signing_key_file: null      # e.g. /etc/companion/mavlink.key (32 bytes, or a passphrase line)
+  heartbeat_timeout_s: 1.5
+  arm: false                  # the pilot arms and takes off
+  handback_mode: hold        # Loiter on ArduPilot
+
+estimator:
+  velocity_cutoff_hz: 8.0
+  cable_rate_cutoff_hz: 8.0
+  cable_length_tolerance: 0.1   # m: |p_L - p_Q| outside 0.4 +- 0.1 = slack cable or bad markers
+
+supervisor:
+  mocap_hold_s: 0.1       # keep the last safe set point through short mocap gaps
+  mocap_timeout_s: 0.5    # then hand back
+  geofence_min: [-3.0, -3.0, -3.0]   # NED, m: room-sized box; z = -3 is 3 m above the floor
+  geofence_max: [3.0, 3.0, 0.0]
+  tilt_abort_deg: 50.0
+  slack_tension_n: 0.1
+  slack_hold_s: 0.2
+
+mission:
+  prestream_s: 1.2          # set points already streaming when GUIDED starts
+  blend_s: 3.0              # from where the load is at engagement into the trajectory
+  duration: 30.0            # s in GUIDED, then hand back
+  relative: true            # the trajectory is shifted so that it starts at the load
+  reference:                # the experiment's circle: r 0.8 m, omega 0.4 pi rad/s, level
+    kind: circle
+    center: [0.0, 0.0, -1.2]
+    radius: 0.8
+    omega: 1.2566
+    climb_rate: 0.0
+    yaw: 0.0
+
+forward:
+  enabled: false            # true: send the vehicle's mocap pose to EKF3
+  message: vision_position_estimate
+  rate_hz: 30.0
+  frame: local_frd
+
+runtime:
+  rate_hz: 100.0
+  trigger: clock
+  dry_run: false
+  log_dir: logs
+  attitude_fresh_s: 0.1
