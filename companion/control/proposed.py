@@ -27,6 +27,7 @@ from companion.types import ControlCommand, RefPoint, SlungState, Vec3
 
 from .base import saturate_force
 from .observers import FiniteTimeObserver
+from .prefilter import LoadStateFilter
 
 
 def _rotate(v: Vec3, w: Vec3, h: float) -> Vec3:
@@ -56,8 +57,14 @@ class CompositeBackstepping:
         self.q_d: Vec3 = (0.0, 0.0, 1.0)
         self.omega_Ld: Vec3 = (0.0, 0.0, 0.0)
         self.F_prev: Vec3 = (0.0, 0.0, -self.m_A0 * self.g)
+        self.F_tf: Vec3 = self.F_prev
+        self.ff_f: Vec3 = (0.0, 0.0, 0.0)
         self.do_F = FiniteTimeObserver(cfg.controller.observer, cfg.controller.observer.max_force)
         self.do_M = FiniteTimeObserver(cfg.controller.observer, cfg.controller.observer.max_moment)
+        pf = cfg.controller.prefilter
+        self.pf = LoadStateFilter(pf, 1.0 / cfg.sim.control_rate) if pf.enabled else None
+        self.pf_v = pf.use_velocity
+        self.pf_d = pf.disturbance_feed and self.pf is not None
 
     def configure(self, cfg: Config) -> None:
         """(Re)load gains and the nominal model; the filter and observer states are kept, so a
@@ -73,6 +80,8 @@ class CompositeBackstepping:
         self.project = c.project_thrust
         self.ff = c.rate_feedforward
         self.zero_init = c.init == "zero"
+        self.a_tf = 2.0 * math.pi * c.target_filter_hz
+        self.a_ff = 2.0 * math.pi * c.feedforward_filter_hz
         if hasattr(self, "do_F"):
             for do, clamp in (
                 (self.do_F, c.observer.max_force),
@@ -82,16 +91,21 @@ class CompositeBackstepping:
                 do.bl, do.phi = c.observer.variant == "boundary-layer", c.observer.boundary_layer
 
     # ------------------------------------------------------------------ loops 1-2
-    def _targets(self, s: SlungState, r: RefPoint) -> tuple[Vec3, Vec3, Vec3, Vec3]:
-        """e_p, e_v, F_t (after (29)) and q_t."""
+    def _targets(self, p: Vec3, v: Vec3, r: RefPoint) -> tuple[Vec3, Vec3, Vec3, Vec3]:
+        """e_p, e_v, F_t (after (29)) and q_t from the load position and velocity used."""
         kp, kv, m, g = self.k_p, self.k_v, self.m_A0, self.g
-        p, v, pd, vd, ad = s.p_L, s.v_L, r.p, r.v, r.a
+        pd, vd, ad = r.p, r.v, r.a
         epx, epy, epz = p[0] - pd[0], p[1] - pd[1], p[2] - pd[2]
         evx = v[0] - (-kp * epx + vd[0])
         evy = v[1] - (-kp * epy + vd[1])
         evz = v[2] - (-kp * epz + vd[2])
         kp2 = kp * kp
-        dF = self.do_F.d_out if self.observers else (0.0, 0.0, 0.0)
+        if not self.observers:
+            dF = (0.0, 0.0, 0.0)
+        elif self.pf_d:
+            dF = self.pf.d  # type: ignore[union-attr]
+        else:
+            dF = self.do_F.d_out
         ftx = m * (-kv * evx + kp2 * epx - kp * evx + ad[0]) - m * dF[0]
         fty = m * (-kv * evy + kp2 * epy - kp * evy + ad[1]) - m * dF[1]
         ftz = m * (-kv * evz - g + kp2 * epz - kp * evz + ad[2]) - m * dF[2]
@@ -105,7 +119,11 @@ class CompositeBackstepping:
         """Bumpless start: q_d at q_t and omega_Ld at omega_Lt (or the paper's zero start)."""
         self.do_F.reset(state.v_L)
         self.do_M.reset(state.omega)
-        _, _, _, q_t = self._targets(state, ref)
+        if self.pf is not None:
+            self.pf.reset(state.p_L, state.v_L)
+        _, _, F_t, q_t = self._targets(state.p_L, state.v_L, ref)
+        self.F_tf = F_t
+        self.ff_f = (0.0, 0.0, 0.0)
         if self.zero_init:
             self.q_d, self.omega_Ld = (0.0, 0.0, 1.0), (0.0, 0.0, 0.0)
         else:
@@ -124,7 +142,18 @@ class CompositeBackstepping:
         qx, qy, qz = q
         wx, wy, wz = w
         m_Q, l = self.m_Q, self.l
-        e_p, e_v, F_t, q_t = self._targets(state, ref)
+        pf = self.pf
+        if pf is not None:
+            p, v = pf.update(state.p_L, state.v_L if self.pf_v else None, dt)
+        else:
+            p, v = state.p_L, state.v_L
+        e_p, e_v, F_t, q_t = self._targets(p, v, ref)
+        if self.a_tf > 0.0:  # optional low-pass of the target force ahead of the filter (28)
+            a, o = 1.0 - math.exp(-self.a_tf * dt), self.F_tf
+            F_t = (o[0] + a * (F_t[0] - o[0]), o[1] + a * (F_t[1] - o[1]), o[2] + a * (F_t[2] - o[2]))
+            self.F_tf = F_t
+            n = math.sqrt(F_t[0] * F_t[0] + F_t[1] * F_t[1] + F_t[2] * F_t[2])
+            q_t = (-F_t[0] / n, -F_t[1] / n, -F_t[2] / n)
 
         # Command filter (28) on the sphere.
         qd = self.q_d
@@ -149,10 +178,17 @@ class CompositeBackstepping:
         dM = self.do_M.d_out if self.observers else (0.0, 0.0, 0.0)
         kw = self.k_w
         ff = 1.0 if self.ff else 0.0
+        if self.a_ff > 0.0:  # optional low-pass of the omega_Ld_dot feed-forward
+            a, o = 1.0 - math.exp(-self.a_ff * dt), self.ff_f
+            o = (o[0] + a * (dwx - o[0]), o[1] + a * (dwy - o[1]), o[2] + a * (dwz - o[2]))
+            self.ff_f = o
+            fx_, fy_, fz_ = o
+        else:
+            fx_, fy_, fz_ = dwx, dwy, dwz
         mql = m_Q * l
-        sx = mql * (-kw * (wx - wld[0]) + ff * dwx - dM[0])
-        sy = mql * (-kw * (wy - wld[1]) + ff * dwy - dM[1])
-        sz = mql * (-kw * (wz - wld[2]) + ff * dwz - dM[2])
+        sx = mql * (-kw * (wx - wld[0]) + ff * fx_ - dM[0])
+        sy = mql * (-kw * (wy - wld[1]) + ff * fy_ - dM[1])
+        sz = mql * (-kw * (wz - wld[2]) + ff * fz_ - dM[2])
         Fx = par * qx + (qy * sz - qz * sy)
         Fy = par * qy + (qz * sx - qx * sz)
         Fz = par * qz + (qx * sy - qy * sx)
@@ -166,9 +202,15 @@ class CompositeBackstepping:
             T = max(F[0] * td[0] + F[1] * td[1] + F[2] * td[2], self.limits.thrust_min)
 
         # Observers: the force actually applied is the magnitude along the measured thrust axis.
-        if self.observers:
+        if self.observers or pf is not None:
             Fo = (T * td[0], T * td[1], T * td[2]) if td is not None else F
-            self._update_observers(state, Fo, dt)
+            w2 = wx * wx + wy * wy + wz * wz
+            rad = (qx * Fo[0] + qy * Fo[1] + qz * Fo[2] - m_Q * l * w2) / self.m_A0
+            u = (rad * qx, rad * qy, rad * qz + self.g)  # known part of v_L_dot (9)
+            if self.observers:
+                self._update_observers(state, v, u, Fo, dt)
+            if pf is not None:
+                pf.set_input(u)
 
         # Propagate the filter states to the next sample.
         self.q_d = _rotate(qd, (wdx, wdy, wdz), dt)
@@ -188,16 +230,17 @@ class CompositeBackstepping:
         )
 
     def dist_F_hat(self) -> Vec3:
-        d, m = self.do_F.d_out, self.m_A0
+        d = self.pf.d if self.pf_d else self.do_F.d_out  # type: ignore[union-attr]
+        m = self.m_A0
         return (m * d[0], m * d[1], m * d[2]) if self.observers else (0.0, 0.0, 0.0)
 
-    def _update_observers(self, s: SlungState, Fo: Vec3, h: float) -> None:
+    def _update_observers(self, s: SlungState, v: Vec3, u: Vec3, Fo: Vec3, h: float) -> None:
+        """v-DO (25) on the load velocity ``v`` used by the loops with the known part ``u`` of
+        v_L_dot (9); omega-DO (38) with -q x F_o / (m_Q l) (11)."""
         qx, qy, qz = s.q
-        wx, wy, wz = s.omega
-        m_Q, l, m, g = self.m_Q, self.l, self.m_A0, self.g
-        w2 = wx * wx + wy * wy + wz * wz
-        rad = (qx * Fo[0] + qy * Fo[1] + qz * Fo[2] - m_Q * l * w2) / m
-        self.do_F.update(s.v_L, (rad * qx, rad * qy, rad * qz + g), h)
+        m_Q, l = self.m_Q, self.l
+        if not self.pf_d:
+            self.do_F.update(v, u, h)
         k = -1.0 / (m_Q * l)  # omega_dot nominal = -q x F_o / (m_Q l)
         fM = (
             k * (qy * Fo[2] - qz * Fo[1]),

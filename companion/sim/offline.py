@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.config import Config
-from companion.control.base import make_controller
+from companion.control.base import Controller, make_controller
 from companion.model.plant import SlungLoadPlant
 from companion.reference import make_reference
 from companion.types import SlungState
@@ -62,7 +62,8 @@ class SimResult:
     notes: list[str] = field(default_factory=list)
 
 
-def simulate(cfg: Config, seed: int | None = None) -> SimResult:
+def simulate(cfg: Config, seed: int | None = None, controller: Controller | None = None) -> SimResult:
+    """One closed-loop run of ``cfg.scenario``; ``controller`` overrides the configured one."""
     sc, plant_cfg = cfg.scenario, cfg.plant
     h = 1.0 / cfg.sim.control_rate
     n_steps = int(round(sc.duration / h))
@@ -79,7 +80,7 @@ def simulate(cfg: Config, seed: int | None = None) -> SimResult:
     ic = sc.initial
     p0 = ic.p_L if ic.p_L is not None else ref.sample(0.0).p
     plant.reset(p0, ic.v_L, ic.q)
-    ctrl = make_controller(cfg)
+    ctrl = controller if controller is not None else make_controller(cfg)
 
     m_A0 = cfg.vehicle.quad_mass + cfg.vehicle.load_mass
     m_Ql0 = cfg.vehicle.quad_mass * cfg.vehicle.cable_length

@@ -1,0 +1,174 @@
+#!/usr/bin/env python3
+"""Benchmarks (not tests): every number is reported beside a baseline measured in the same run.
+
+1. Controller step time, median and p99 over >= 10k calls, for each controller, against the same
+   proposed controller written naively with numpy arrays (tools/naive_numpy.py); the two
+   implementations are also checked to give the same force.
+2. Wall time of a 15 s case-2 simulation (1 kHz truth, 100 Hz control) with each controller,
+   against the same simulation driven by a trivial PD controller (the plant's own cost).
+
+    python tools/bench.py [--calls N] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))
+
+import numpy as np  # noqa: E402
+
+from companion.config import load_config  # noqa: E402
+from companion.control.base import make_controller  # noqa: E402
+from companion.model.plant import SlungLoadPlant  # noqa: E402
+from companion.reference import make_reference  # noqa: E402
+from companion.sim.scenarios import with_scenario  # noqa: E402
+from companion.types import SlungState  # noqa: E402
+
+
+def recorded_states(cfg, n: int) -> list[tuple[SlungState, object]]:  # noqa: ANN001
+    """Realistic inputs: states of a closed-loop case-2 run (so the branches taken are real)."""
+    plant = SlungLoadPlant(cfg.plant, truth_rate=1000.0)
+    ref = make_reference(cfg.scenario.reference)
+    plant.reset(ref.sample(0.0).p)
+    ctrl = make_controller(cfg)
+    out = []
+    for k in range(n):
+        t = (k % 1500) * 0.01
+        if k % 1500 == 0:
+            plant.reset(ref.sample(0.0).p)
+        s = SlungState(t, plant.p_L, plant.v_L, plant.q, plant.omega, plant.p_Q, plant.v_Q, plant.thrust_dir)
+        r = ref.sample(t)
+        if k % 1500 == 0:
+            ctrl.reset(s, r)
+        cmd = ctrl.step(s, r, 0.01)
+        F = cmd.F
+        n_ = sum(c * c for c in F) ** 0.5
+        plant.step((F[0] / n_, F[1] / n_, F[2] / n_), cmd.thrust, 0.01)
+        out.append((s, r))
+    return out
+
+
+def time_calls(ctrl, samples, reps: int = 1) -> list[float]:  # noqa: ANN001
+    ctrl.reset(*samples[0])
+    ts = []
+    pc = time.perf_counter_ns
+    step = ctrl.step
+    for _ in range(reps):
+        for s, r in samples:
+            t0 = pc()
+            step(s, r, 0.01)
+            ts.append((pc() - t0) / 1000.0)
+    return ts
+
+
+def stats(ts: list[float]) -> dict[str, float]:
+    a = np.asarray(ts)
+    return {"median_us": float(np.median(a)), "p99_us": float(np.percentile(a, 99)), "calls": int(a.size)}
+
+
+def sim_wall(cfg, ctrl_factory, repeats: int = 3) -> float:  # noqa: ANN001
+    from companion.sim.offline import simulate
+
+    best = float("inf")
+    for _ in range(repeats):
+        ctrl = ctrl_factory(cfg)
+        t0 = time.perf_counter()
+        simulate(cfg, controller=ctrl)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--calls", type=int, default=12000)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    from naive_numpy import PD, NumpyProposed
+
+    base = load_config(ROOT / "configs/paper_sim.yaml", ["limits.saturate=false"]).config
+    cfg = with_scenario(base, "circle")
+    samples = recorded_states(cfg, args.calls)
+    report: dict[str, dict] = {"controller_step": {}, "sim_15s": {}}
+
+    # Same equations, two implementations: check they agree, one step at a time from the same
+    # internal state (over many steps they drift apart: the observers' e/|e| is discontinuous).
+    fast, slow = make_controller(cfg), NumpyProposed(cfg)
+    fast.reset(*samples[0])
+    worst = 0.0
+    for s, r in samples[:1500]:
+        slow.qd, slow.wLd = np.array(fast.q_d), np.array(fast.omega_Ld)
+        slow.vh, slow.dF = np.array(fast.do_F.x_hat), np.array(fast.do_F.d_hat)
+        slow.wh, slow.dM = np.array(fast.do_M.x_hat), np.array(fast.do_M.d_hat)
+        a, b = np.array(fast.step(s, r, 0.01).F), slow.step(s, r, 0.01)
+        worst = max(worst, float(np.max(np.abs(a - b))))
+    report["numpy_vs_float_max_force_diff_n"] = worst
+
+    naive = stats(time_calls(NumpyProposed(cfg), samples))
+    report["controller_step"]["naive_numpy_proposed"] = naive
+    for name in ("proposed", "no-do", "quad"):
+        c = make_controller(with_scenario(load_config(ROOT / "configs/paper_sim.yaml", [f"controller.type={name}"]).config, "circle"))
+        st = stats(time_calls(c, samples))
+        st["speedup_vs_naive_median"] = naive["median_us"] / st["median_us"]
+        report["controller_step"][name] = st
+
+    full = with_scenario(load_config(ROOT / "configs/paper_sim.yaml").config, "circle")
+    pd_wall = sim_wall(full, lambda c: PD(c))
+    report["sim_15s"]["pd_baseline_s"] = pd_wall
+    for name in ("proposed", "no-do", "quad"):
+        c = with_scenario(load_config(ROOT / "configs/paper_sim.yaml", [f"controller.type={name}"]).config, "circle")
+        w = sim_wall(c, make_controller)
+        report["sim_15s"][name] = {"wall_s": w, "ratio_vs_pd_baseline": w / pd_wall}
+    npw = sim_wall(full, lambda c: _NumpyAdapter(c))
+    report["sim_15s"]["naive_numpy_proposed_s"] = npw
+    report["sim_15s"]["proposed"]["speedup_vs_naive_numpy"] = npw / report["sim_15s"]["proposed"]["wall_s"]
+
+    if args.json:
+        print(json.dumps(report, indent=1))
+        return 0
+    print(f"numpy vs float implementation, max |F difference| per step over 15 s: {worst:.2e} N")
+    print(f"controller step ({args.calls} calls each), median / p99 us:")
+    for k, v in report["controller_step"].items():
+        extra = f"  ({v['speedup_vs_naive_median']:.1f}x faster than naive numpy)" if "speedup_vs_naive_median" in v else ""
+        print(f"  {k:22s} {v['median_us']:7.2f} / {v['p99_us']:7.2f}{extra}")
+    print("15 s case-2 simulation (1 kHz truth, 100 Hz control), best of 3:")
+    print(f"  {'pd baseline':22s} {pd_wall:6.3f} s")
+    for k in ("proposed", "no-do", "quad"):
+        v = report["sim_15s"][k]
+        print(f"  {k:22s} {v['wall_s']:6.3f} s  ({v['ratio_vs_pd_baseline']:.2f}x the PD baseline)")
+    print(f"  {'naive numpy proposed':22s} {npw:6.3f} s  (proposed is {report['sim_15s']['proposed']['speedup_vs_naive_numpy']:.2f}x faster)")
+    _ = statistics  # keep the import for --json consumers computing their own stats
+    return 0
+
+
+class _NumpyAdapter:
+    """The numpy controller behind the ControlCommand interface, for the simulation timing."""
+
+    name = "naive-numpy"
+
+    def __init__(self, cfg) -> None:  # noqa: ANN001
+        from naive_numpy import NumpyProposed
+
+        self.c = NumpyProposed(cfg)
+
+    def reset(self, s, r) -> None:  # noqa: ANN001
+        self.c.reset(s, r)
+
+    def step(self, s, r, h):  # noqa: ANN001, ANN201
+        from companion.geometry import force_to_attitude
+        from companion.types import ControlCommand
+
+        F = tuple(float(x) for x in self.c.step(s, r, h))
+        att, T = force_to_attitude(F, 0.0)
+        return ControlCommand(F=F, thrust=T, attitude=att)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
