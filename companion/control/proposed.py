@@ -59,7 +59,10 @@ class CompositeBackstepping:
         self.F_prev: Vec3 = (0.0, 0.0, -self.m_A0 * self.g)
         self.F_tf: Vec3 = self.F_prev
         self.ff_f: Vec3 = (0.0, 0.0, 0.0)
-        self.do_F = FiniteTimeObserver(cfg.controller.observer, cfg.controller.observer.max_force)
+        # do_F estimates an acceleration (dist_F / m_A0): its clamp is max_force / m_A0.
+        self.do_F = FiniteTimeObserver(
+            cfg.controller.observer, cfg.controller.observer.max_force / self.m_A0
+        )
         self.do_M = FiniteTimeObserver(cfg.controller.observer, cfg.controller.observer.max_moment)
         pf = cfg.controller.prefilter
         self.pf = LoadStateFilter(pf, 1.0 / cfg.sim.control_rate) if pf.enabled else None
@@ -84,7 +87,7 @@ class CompositeBackstepping:
         self.a_ff = 2.0 * math.pi * c.feedforward_filter_hz
         if hasattr(self, "do_F"):
             for do, clamp in (
-                (self.do_F, c.observer.max_force),
+                (self.do_F, c.observer.max_force / self.m_A0),
                 (self.do_M, c.observer.max_moment),
             ):
                 do.k1, do.k2, do.clamp = c.observer.k_d1, c.observer.k_d2, clamp
@@ -150,7 +153,11 @@ class CompositeBackstepping:
         e_p, e_v, F_t, q_t = self._targets(p, v, ref)
         if self.a_tf > 0.0:  # optional low-pass of the target force ahead of the filter (28)
             a, o = 1.0 - math.exp(-self.a_tf * dt), self.F_tf
-            F_t = (o[0] + a * (F_t[0] - o[0]), o[1] + a * (F_t[1] - o[1]), o[2] + a * (F_t[2] - o[2]))
+            F_t = (
+                o[0] + a * (F_t[0] - o[0]),
+                o[1] + a * (F_t[1] - o[1]),
+                o[2] + a * (F_t[2] - o[2]),
+            )
             self.F_tf = F_t
             n = math.sqrt(F_t[0] * F_t[0] + F_t[1] * F_t[1] + F_t[2] * F_t[2])
             q_t = (-F_t[0] / n, -F_t[1] / n, -F_t[2] / n)
