@@ -38,8 +38,11 @@ class PositionHold:
         self.v_ref: Vec3 = (0.0, 0.0, 0.0)
         self.i: list[float] = [0.0, 0.0, 0.0]
 
-    def hold_at(self, p: Vec3, keep_integral: bool = True) -> None:
-        self.p_ref = p
+    def hold_at(self, p: Vec3, v: Vec3 = (0.0, 0.0, 0.0), keep_integral: bool = True) -> None:
+        """Hold where a vehicle at ``p`` moving at ``v`` comes to rest (as PX4/ArduPilot brake):
+        the PD loop's stopping distance is about ``v k_d / k_p``."""
+        lead = self.k_d / self.k_p
+        self.p_ref = (p[0] + lead * v[0], p[1] + lead * v[1], p[2] + lead * v[2])
         self.v_ref = (0.0, 0.0, 0.0)
         if not keep_integral:
             self.i = [0.0, 0.0, 0.0]

@@ -304,7 +304,7 @@ class SimVehicle:
         return self.hold.update(p.p_Q, p.v_Q, dt)
 
     def _hold_here(self) -> None:
-        self.hold.hold_at(self.plant.p_Q)
+        self.hold.hold_at(self.plant.p_Q, self.plant.v_Q)
 
     def _floor(self) -> None:
         """Floor contact at z = 0: the body stops there (the truth model itself has no floor).
