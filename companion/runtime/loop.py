@@ -45,6 +45,8 @@ EXIT_ABORT = 3  # the flight ended in an abort (handed back)
 
 # An over-long gap between control steps (e.g. after a stall) is not integrated as one step.
 MAX_DT_PERIODS = 3.0
+# The clock loop's final stretch before a deadline is slept without the event loop (see below).
+SPIN_S = 0.0011
 GUID_OPTIONS_THRUST_BIT = 8  # ArduPilot: attitude-target thrust is thrust, not a climb rate
 
 
@@ -432,8 +434,13 @@ class Runtime:
         deadline = self.clock() + period
         while not self.sm.terminal:
             delay = deadline - self.clock()
+            if delay > SPIN_S:
+                await asyncio.sleep(delay - SPIN_S)
+                delay = deadline - self.clock()
             if delay > 0:
-                await asyncio.sleep(delay)
+                # epoll's timeout has 1 ms resolution (rounded up): at 500 Hz that alone makes
+                # cycles half a period late. The last <= SPIN_S is a precise blocking sleep.
+                time.sleep(delay)
             now = self.clock()
             lateness = now - deadline
             late = lateness > 0.5 * period

@@ -101,6 +101,7 @@ class Supervisor:
         self.last_safe: SafeSetpoint | None = None
         self.t_last_valid: float | None = None
         self._t_slack: float | None = None
+        self._link_seen = False
         self.counts = {"hold": 0, "abort": 0, "stop": 0, "wait": 0, "rejected": 0, "clamped": 0}
 
     # -- health ----------------------------------------------------------------------------------
