@@ -109,6 +109,12 @@ class Runtime:
         self.log_path = Path(log_path) if log_path is not None else self._default_log_path()
         self.on_cycle: list[Callable[[CycleRecord], None]] = []
         self.on_transition: list[Callable[[Transition], None]] = []
+        # Called once the loop is about to run (after open() and the start-up report) and once it
+        # has ended: service integration (sd_notify, SIGHUP reload, mocap forwarding) attaches here.
+        self.on_start: list[Callable[[Runtime], None]] = []
+        self.on_stop: list[Callable[[Runtime], None]] = []
+        # Short codes added to the next flight-log row's flags (e.g. "reload"), then cleared.
+        self.pending_flags: list[str] = []
         self.period = 1.0 / cfg.runtime.rate_hz
         self.estimator = Estimator(cfg)
         self.supervisor = Supervisor(cfg)
@@ -415,6 +421,9 @@ class Runtime:
         if sent and new_frame:
             rec.latency_ms = (t_sent - frame.t_recv) * 1e3
         rec.cycle_ms = (t_sent - now) * 1e3
+        if self.pending_flags:
+            rec.flags = "|".join(f for f in (rec.flags, *self.pending_flags) if f)
+            self.pending_flags.clear()
         if self.flightlog is not None:
             self.flightlog.write(rec)
         self.cycles += 1
@@ -497,6 +506,8 @@ class Runtime:
         if self.duration is not None:
             self._spawn(self._duration_guard(self.duration), "duration")
         try:
+            for cb in self.on_start:
+                cb(self)
             if self.cfg.runtime.trigger == "mocap":
                 await self._mocap_loop()
             else:
@@ -508,6 +519,8 @@ class Runtime:
         finally:
             for sig in installed:
                 loop.remove_signal_handler(sig)
+            for cb in self.on_stop:
+                cb(self)
             summary = self.summary()
             self.close()
         self.report(summary_line(summary))
