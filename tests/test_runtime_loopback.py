@@ -318,3 +318,31 @@ def test_bad_config_port_in_use(peers, tmp_path: Path, which: str) -> None:
         blocker.close()
     assert code == 2 and len(lines) == 1, lines
     assert f"{which}." in lines[0] and str(port) in lines[0], lines
+
+
+def test_mocap_trigger_one_cycle_per_frame_and_estimator_feed(peers, tmp_path: Path) -> None:
+    ap, tx, mav_port, mocap_port = peers["make"]("px4", rate_hz=200.0)
+    app = run_companion(
+        tmp_path,
+        PX4_CONFIG,
+        mavlink_port=mav_port,
+        mocap_port=mocap_port,
+        sets=["runtime.trigger=mocap", "mission.duration=2.0", "forward.enabled=true"],
+    )
+    code, summary, out, err = app.wait(15.0)
+    assert code == 0, err[-2000:]
+    sps = ap.messages("SET_ATTITUDE_TARGET")
+    _check_setpoints(sps)
+    t_on = next(t for t, m in ap.mode_log if m == "offboard")
+    rate, _ = _rate(sps, t_on + 0.2, t_on + 1.8)
+    assert rate == pytest.approx(200.0, rel=0.05), rate
+    print(
+        f"\nper-frame trigger: {rate:.1f} Hz, frame->send latency p50"
+        f" {summary['latency_p50_ms']} ms, p99 {summary['latency_p99_ms']} ms"
+    )
+    assert summary["latency_p50_ms"] < 1.0
+    odo = ap.messages("ODOMETRY")
+    assert odo and all(r.msg.frame_id == 20 and r.msg.child_frame_id == 12 for r in odo)
+    o_rate, _ = _rate(odo, odo[0].t, odo[-1].t)
+    assert o_rate == pytest.approx(PX4.forward.rate_hz, rel=0.15), o_rate
+    assert odo[-1].msg.z == pytest.approx(-1.5, abs=1e-6)

@@ -139,6 +139,9 @@ class Runtime:
         self._stop_hard = False
         self._n_transitions = 0
         self._preflight_started = False
+        fwd = cfg.forward
+        self._forward_period = 1.0 / fwd.rate_hz if fwd.enabled and not self.dry_run else None
+        self._t_forward = -math.inf
 
     # -- construction ----------------------------------------------------------------------------
     def _default_log_path(self) -> Path:
@@ -220,6 +223,9 @@ class Runtime:
             f" ({'per mocap frame' if c.runtime.trigger == 'mocap' else 'clock'}),"
             f" mission {c.mission.reference.kind} {c.mission.duration:g} s,"
             f" hand back to {c.mavlink.handback_mode}",
+            f"  estimator feed: {c.forward.message} at {c.forward.rate_hz:g} Hz ({c.forward.frame})"
+            if self._forward_period is not None
+            else "  estimator feed: off (forward.enabled false)",
             f"  vehicle: m_Q {c.vehicle.quad_mass} kg, m_L {c.vehicle.load_mass} kg,"
             f" l {c.vehicle.cable_length} m; log {self.log_path}",
         ]
@@ -421,6 +427,8 @@ class Runtime:
         if sent and new_frame:
             rec.latency_ms = (t_sent - frame.t_recv) * 1e3
         rec.cycle_ms = (t_sent - now) * 1e3
+        if new_frame and self._forward_period is not None:
+            self._forward(now, frame, st)
         if self.pending_flags:
             rec.flags = "|".join(f for f in (rec.flags, *self.pending_flags) if f)
             self.pending_flags.clear()
@@ -435,6 +443,21 @@ class Runtime:
         for cb in self.on_cycle:
             cb(rec)
         return rec
+
+    def _forward(self, now: float, frame: Any, st: Any) -> None:
+        """The vehicle's mocap pose to the autopilot's estimator, at ``forward.rate_hz``."""
+        veh = frame.vehicle
+        if veh is None or not veh.valid or now - self._t_forward < self._forward_period:
+            return
+        self._t_forward = now
+        link, fwd = self.link, self.cfg.forward
+        # Stamp with the exposure (receive) time on the companion's boot clock, not the send time.
+        usec = max(0, int(link.time_boot_ms() * 1000 - (now - frame.t_recv) * 1e6))
+        if fwd.message == "odometry":
+            v = st.v_Q if st is not None else None
+            link.send_odometry(usec, veh.p, veh.quat, v, frame=fwd.frame)
+        else:
+            link.send_vision_position_estimate(usec, veh.p, veh.quat)
 
     # -- loops -----------------------------------------------------------------------------------
     async def _clock_loop(self) -> None:
