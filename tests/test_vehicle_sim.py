@@ -321,3 +321,48 @@ def test_emitter_imperfections() -> None:
     finally:
         em.close()
         rx.close()
+
+
+def test_signed_vehicle_and_link(tmp_path: Any) -> None:
+    key = tmp_path / "k"
+    key.write_text("fly safe\n")
+
+    async def body(v: SimVehicle, link: MavLink) -> None:
+        assert link.stats()["signed"] and v.endpoint.stats()["signed"]
+        assert await link.arm(True)
+        assert link.stats()["signing_rejections"] == 0
+
+    async def main() -> None:
+        port = free_udp_port()
+        cfg = load_config(
+            None,
+            [
+                f"sim_vehicle.mavlink=udpout:127.0.0.1:{port}",
+                f"sim_vehicle.mocap.to=127.0.0.1:{free_udp_port()}",
+                f"sim_vehicle.signing_key_file={key}",
+            ],
+        ).config
+        link = MavLink(MavlinkConfig(url=f"udpin:127.0.0.1:{port}", signing_key_file=str(key)))
+        await link.start()
+        vehicle = SimVehicle(cfg, out=None)
+        task = asyncio.get_running_loop().create_task(vehicle.run())
+        try:
+            assert await until(lambda: link.status.t_heartbeat is not None)
+            await asyncio.wait_for(body(vehicle, link), 5.0)
+        finally:
+            vehicle.stop()
+            await asyncio.wait_for(task, 2.0)
+            link.close()
+
+    asyncio.run(main())
+
+
+def test_cli_errors_exit_2(tmp_path: Any, capsys: Any) -> None:
+    from companion.cli import main
+
+    assert main(["vehicle", "--set", "sim_vehicle.speed=-1"]) == 2
+    assert "sim_vehicle.speed" in capsys.readouterr().err
+    bad = tmp_path / "bad.key"
+    bad.write_bytes(b"")
+    assert main(["vehicle", "--set", f"sim_vehicle.signing_key_file={bad}"]) == 2
+    assert "signing key" in capsys.readouterr().err
