@@ -143,13 +143,13 @@ class MavLink:
         self._param_waiters: dict[str, list[asyncio.Future[float]]] = {}
         self._hb_task: asyncio.Task[None] | None = None
         self._t0 = clock()
-        self._att_cls: Any = None
+        # Built directly (not via *_encode) on the hot path: one call less per set point.
+        self._att_cls: Any = self.endpoint.mod.MAVLink_set_attitude_target_message
 
     # -- lifecycle -------------------------------------------------------------------------------
     async def start(self) -> None:
         """Open the connection, start reading and the 1 Hz HEARTBEAT."""
         self.endpoint.open()
-        self._att_cls = self.endpoint.mod.MAVLink_set_attitude_target_message
         self._send_heartbeat()
         self._hb_task = asyncio.get_running_loop().create_task(self._heartbeat_loop())
 
