@@ -54,12 +54,17 @@ def _wait_for(pred, timeout: float, step: float = 0.01) -> bool:
 
 
 def _check_setpoints(msgs) -> None:
-    tm = PX4.thrust_model
+    tm, lim, v = PX4.thrust_model, PX4.limits, PX4.vehicle
+    hover_n = (v.quad_mass + v.load_mass) * v.gravity
+    assert msgs
     for r in msgs:
         m = r.msg
         assert m.type_mask == 7
         assert abs(quat_norm(m.q) - 1.0) < 1e-6
         assert tm.throttle_min - 1e-6 <= m.thrust <= tm.throttle_max + 1e-6
+        # Back through the linear thrust model: the force stays inside limits.thrust_min..max.
+        thrust_n = m.thrust / tm.hover_throttle * hover_n
+        assert lim.thrust_min - 1e-3 <= thrust_n <= lim.thrust_max + 1e-3
 
 
 def _rate(msgs, t0: float, t1: float) -> tuple[float, list[float]]:

@@ -227,6 +227,7 @@ def test_gate_rejects_nonfinite_and_clamps() -> None:
     assert abs(y) < 1e-9 and abs(z) < 1e-9
     assert abs(math.sqrt(w * w + x * x + y * y + z * z) - 1) < 1e-12
     assert sup.last_safe is out
+    assert sup.gate(SP((0.0, 1.0, 0.0, 0.0), 0.5, 3.0)) is None  # upside down
 
 
 # -- state machine -------------------------------------------------------------------------------

@@ -236,7 +236,8 @@ class FlightStateMachine:
         ready = inp.health in ("ok", "hold") and (inp.armed or self.cfg.mavlink.arm or self.dry_run)
 
         if ph == Phase.WAIT_LINK:
-            self._go(now, Phase.WAIT_MOCAP, "autopilot heartbeat")
+            why = "dry run: no autopilot link" if self.dry_run else "autopilot heartbeat"
+            self._go(now, Phase.WAIT_MOCAP, why)
             ph = self.phase
         if ph == Phase.WAIT_MOCAP:
             if inp.health == "ok" and ready:

@@ -163,8 +163,9 @@ class Supervisor:
             self.t_last_valid = est.t
         age = math.inf if self.t_last_valid is None else now - self.t_last_valid
         if age > self.timeout_s:
-            why = "no valid mocap yet" if self.t_last_valid is None else _why_invalid(est, now)
-            return (ABORT, f"{why} for {age:.2f} s > {self.timeout_s} s")
+            if self.t_last_valid is None:
+                return (ABORT, "no valid mocap yet" if est is None else _why_invalid(est, now))
+            return (ABORT, f"{_why_invalid(est, now)} for {age:.2f} s > {self.timeout_s} s")
         st = est.state if est is not None else None
         if st is not None and est is not None and est.tracked:
             for name, p in (("vehicle", st.p_Q), ("load", st.p_L)):
@@ -222,6 +223,9 @@ class Supervisor:
         if tilt > self.tilt_max:
             # Rotate the body z axis towards down until the tilt limit, keeping its heading.
             h = math.hypot(b3[0], b3[1])
+            if h < 1e-9:  # upside down: no heading to keep, and nothing sane to send
+                self.counts["rejected"] += 1
+                return None
             st, ct = math.sin(self.tilt_max), math.cos(self.tilt_max)
             nb3 = (st * b3[0] / h, st * b3[1] / h, ct)
             q = attitude_from_b3(nb3, _yaw(q))
