@@ -393,13 +393,11 @@ class Runtime:
                 log.error("set point not sent: %s", exc)
         t_sent = self.clock()
         if safe is not None:
-            td = tdir if tdir is not None else None
-            if td is not None:
-                self._F_applied = (
-                    td[0] * safe.thrust_n,
-                    td[1] * safe.thrust_n,
-                    td[2] * safe.thrust_n,
-                )
+            # The force actually applied, for the tension estimate: the magnitude along the
+            # measured thrust axis when known, else the command.
+            if tdir is not None:
+                T = safe.thrust_n
+                self._F_applied = (tdir[0] * T, tdir[1] * T, tdir[2] * T)
             elif cmd is not None:
                 self._F_applied = cmd.F
             else:
