@@ -349,6 +349,37 @@ class SlungLoadPlant:
         self.x[0:12] = [*p_L, b[9], b[10], b[11], *q, *omega]
         self.slack = False
 
+    # ---------------------------------------------------------- floor contact
+    def floor_contact(self, z_floor: float = 0.0) -> tuple[float, float]:
+        """Enforce a floor at ``z = z_floor`` (NED, so bodies must stay at z <= z_floor) after a
+        step; returns the (vehicle, load) heights ``z - z_floor`` (>= 0 means on the floor).
+
+        A contact is outside the taut equations: a body reaching the floor stops there (no
+        sliding, no bounce). With the slack model the cable goes slack on contact, so the
+        quadrotor can still descend onto the load or lift it off again (re-tensioning is the
+        plant's usual jerk); without it the whole system is pinned at the floor.
+        """
+        if not self.slack:
+            x, l = self.x, self.l
+            z_L, z_Q = x[2] - z_floor, x[2] - l * x[8] - z_floor
+            if z_L < 0.0 and z_Q < 0.0:
+                return z_Q, z_L
+            if not self.cfg.slack_model:
+                shift = max(z_L, z_Q)
+                x[2] -= shift
+                x[3] = x[4] = 0.0
+                x[5] = min(x[5], 0.0)
+                x[9] = x[10] = x[11] = 0.0
+                return z_Q - shift, z_L - shift
+            self._go_slack()
+        b = self._two_body
+        for k in (0, 6):
+            if b[k + 2] >= z_floor:
+                b[k + 2] = z_floor
+                b[k + 3] = b[k + 4] = 0.0
+                b[k + 5] = min(b[k + 5], 0.0)
+        return b[2] - z_floor, b[8] - z_floor
+
     # ---------------------------------------------------------- truth outputs
     def true_accels(self) -> tuple[Vec3, Vec3]:
         """(v_L_dot, omega_dot) of the taut model at the current state and input."""

@@ -307,40 +307,10 @@ class SimVehicle:
         self.hold.hold_at(self.plant.p_Q, self.plant.v_Q)
 
     def _floor(self) -> None:
-        """Floor contact at z = 0: the body stops there (the truth model itself has no floor).
-
-        Touches the plant's state directly: a contact constraint is outside its equations. A load
-        on the floor makes the cable slack (two free bodies) so the quadrotor can still descend
-        or lift it off again, which the plant handles when the cable comes taut.
-        """
-        p = self.plant
-        if not p.slack:
-            x = p.x
-            l = p.l
-            z_Q = x[2] - l * x[8]
-            if x[2] < 0.0 and z_Q < 0.0:
-                self._contact("load", x[2])
-                self._contact("vehicle", z_Q)
-                return
-            if p.cfg.slack_model:
-                p._go_slack()
-            else:
-                # No slack model: pin the whole system at the floor.
-                shift = max(x[2], z_Q)
-                x[2] -= shift
-                x[3] = x[4] = 0.0
-                x[5] = min(x[5], 0.0)
-                x[9] = x[10] = x[11] = 0.0
-                self._contact("load", x[2])
-                self._contact("vehicle", x[2] - l * x[8])
-                return
-        b = p._two_body
-        for name, k in (("vehicle", 0), ("load", 6)):
-            if b[k + 2] >= 0.0:
-                b[k + 2] = 0.0
-                b[k + 3] = b[k + 4] = 0.0  # friction: a body on the floor does not slide
-                b[k + 5] = min(b[k + 5], 0.0)
-            self._contact(name, b[k + 2])
+        """Floor contact at z = 0 (the plant enforces it); report each body's touchdown."""
+        z_Q, z_L = self.plant.floor_contact(0.0)
+        self._contact("load", z_L)
+        self._contact("vehicle", z_Q)
 
     def _contact(self, name: str, z: float) -> None:
         on = self._on_floor[name]
