@@ -22,6 +22,6 @@ def main(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     for w in loaded.warnings:
-        print(f"warning: {loaded.path}: {w}")
+        print(f"warning: {w}")  # located: file:line: key: ...
     print(f"ok: {loaded.path} ({len(loaded.warnings)} warning(s))")
     return 0

@@ -122,7 +122,7 @@ def main(args: argparse.Namespace) -> int:
         print(line, file=sys.stderr if args.json else sys.stdout, flush=True)
 
     for w in loaded.warnings:
-        logging.getLogger("companion.config").warning("%s: %s", loaded.path, w)
+        logging.getLogger("companion.config").warning("%s", w)  # located: file:line: key
     rt = Runtime(cfg, log_path=args.log, duration=args.duration, report=report)
     try:
         result = asyncio.run(rt.run())

@@ -7,6 +7,7 @@ are errors. Warnings (e.g. gains outside the proof's sufficient conditions) neve
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -203,12 +204,38 @@ def load_config(path: str | Path | None, overrides: list[str] | None = None) -> 
     for item in overrides or []:  # errors in overridden keys point at the command line
         lines[".".join(parse_override(item)[0])] = 0
     cfg = validate(data, p, lines)
-    return Loaded(cfg, p, config_warnings(cfg))
+    return Loaded(cfg, p, config_warnings(cfg, p, lines))
 
 
-def config_warnings(cfg: Config) -> list[str]:
-    """Sensible-but-not-fatal findings: the proof's sufficient conditions, limits, rates."""
+def _locate(key: str, path: Path | None, lines: dict[str, int] | None) -> str:
+    """``file:line: key`` for a warning, like the errors: the line of the key, or of its nearest
+    parent that the file sets; ``(default)`` when the value does not come from the file."""
+    where = str(path) if path is not None else "<config>"
+    parts = key.split(".")
+    for i in range(len(parts), 0, -1):
+        line = (lines or {}).get(".".join(parts[:i]))
+        if line is None:
+            continue
+        if line == 0:
+            return f"--set: {key}"
+        return f"{where}:{line}: {key}" + ("" if i == len(parts) else " (default)")
+    return f"{where}: {key} (default)"
+
+
+def config_warnings(
+    cfg: Config, path: Path | None = None, lines: dict[str, int] | None = None
+) -> list[str]:
+    """Sensible-but-not-fatal findings, each ``file:line: key: what and why``.
+
+    Checks: the proof's sufficient gain conditions, thrust limits against the configured mass,
+    the thrust model against the mass, tilt limits against the supervisor and the thrust budget,
+    control and forwarding rates against the mocap rate, and the autopilot's estimator rules.
+    """
     out: list[str] = []
+
+    def warn(key: str, msg: str) -> None:
+        out.append(f"{_locate(key, path, lines)}: {msg}")
+
     g = cfg.controller.gains
     conds = {
         "k_p": (g.k_p, 0.5),
@@ -216,26 +243,130 @@ def config_warnings(cfg: Config) -> list[str]:
         "k_q": (g.k_q, 2.0),
         "k_omega": (g.k_omega, 1.5),
     }
-    for name, (val, bound) in conds.items():
-        if val <= bound:
-            out.append(
-                f"controller.gains.{name} = {val} misses the proof's sufficient condition "
-                f"{name} > {bound} (Theorem 1); the loop may still be stable"
+    if cfg.controller.type != "quad":
+        for name, (val, bound) in conds.items():
+            if val <= bound:
+                warn(
+                    f"controller.gains.{name}",
+                    f"{val} misses the proof's sufficient condition {name} > {bound} "
+                    "(Theorem 1); the loop may still be stable",
+                )
+        if g.k_fgamma > 30:
+            warn(
+                "controller.gains.k_fgamma",
+                f"{g.k_fgamma} > 30 interacts with the attitude lag and oscillates in simulation",
             )
-    v = cfg.vehicle
+
+    v, lim, tm = cfg.vehicle, cfg.limits, cfg.thrust_model
     weight = (v.quad_mass + v.load_mass) * v.gravity
-    if cfg.limits.thrust_max <= weight:
-        out.append(
-            f"limits.thrust_max = {cfg.limits.thrust_max} N cannot lift the configured mass "
-            f"({weight:.2f} N = (vehicle.quad_mass + vehicle.load_mass) g)"
+    if lim.thrust_max <= weight:
+        warn(
+            "limits.thrust_max",
+            f"{lim.thrust_max} N cannot lift the configured mass ({weight:.2f} N = "
+            "(vehicle.quad_mass + vehicle.load_mass) g)",
         )
-    if cfg.mocap.format and cfg.runtime.trigger == "clock":
-        pass
-    if cfg.controller.gains.k_fgamma > 30:
-        out.append(
-            f"controller.gains.k_fgamma = {cfg.controller.gains.k_fgamma} > 30 interacts with the "
-            "attitude lag and oscillates in simulation"
+    elif lim.thrust_max < 1.2 * weight:
+        warn(
+            "limits.thrust_max",
+            f"{lim.thrust_max} N leaves less than 20 % above the weight ({weight:.2f} N): "
+            "no authority left to climb or to reject a gust",
         )
+    if lim.thrust_min >= weight:
+        warn(
+            "limits.thrust_min",
+            f"{lim.thrust_min} N is not below the weight ({weight:.2f} N): the vehicle cannot "
+            "descend or hover",
+        )
+    # Thrust model: the hover point must be the weight, or every set point is off by the ratio.
+    if tm.hover_thrust is not None and abs(tm.hover_thrust - weight) > 0.1 * weight:
+        warn(
+            "thrust_model.hover_thrust",
+            f"{tm.hover_thrust} N differs from the configured weight {weight:.2f} N by "
+            f"{100 * (tm.hover_thrust / weight - 1):+.0f} %: the throttle at hover would not be "
+            "thrust_model.hover_throttle",
+        )
+    hover_n = tm.hover_thrust or weight
+    if tm.kind == "quadratic":
+        at_hover = tm.max_thrust * tm.hover_throttle**2
+        if abs(at_hover - weight) > 0.15 * weight:
+            warn(
+                "thrust_model.max_thrust",
+                f"{tm.max_thrust} N x hover_throttle^2 ({tm.hover_throttle}) = {at_hover:.2f} N, "
+                f"not the weight {weight:.2f} N: the quadratic model is inconsistent with the mass",
+            )
+        top = tm.max_thrust * tm.throttle_max**2
+    else:
+        top = tm.throttle_max / tm.hover_throttle * hover_n
+    if not tm.throttle_min < tm.hover_throttle < tm.throttle_max:
+        warn(
+            "thrust_model.hover_throttle",
+            f"{tm.hover_throttle} is outside [throttle_min {tm.throttle_min}, throttle_max "
+            f"{tm.throttle_max}]: hover thrust cannot be commanded",
+        )
+    if top < 0.98 * lim.thrust_max:
+        warn(
+            "limits.thrust_max",
+            f"{lim.thrust_max} N cannot be reached: thrust_model.throttle_max {tm.throttle_max} "
+            f"maps to {top:.2f} N, so thrust above that is clipped silently",
+        )
+    # Tilt: beyond the abort threshold a legal command would abort the flight itself.
+    sup = cfg.supervisor
+    if lim.tilt_max_deg >= sup.tilt_abort_deg:
+        warn(
+            "limits.tilt_max_deg",
+            f"{lim.tilt_max_deg} deg is not below supervisor.tilt_abort_deg "
+            f"({sup.tilt_abort_deg} deg): a saturated command would trigger an abort",
+        )
+    cos_t = math.cos(math.radians(lim.tilt_max_deg))
+    if lim.thrust_max * cos_t < weight < lim.thrust_max:
+        warn(
+            "limits.tilt_max_deg",
+            f"{lim.tilt_max_deg} deg: at full tilt thrust_max gives {lim.thrust_max * cos_t:.2f} N "
+            f"upwards, less than the weight {weight:.2f} N (the saturation keeps altitude and "
+            "gives up tilt first)",
+        )
+
+    # Rates: a clock-triggered loop faster than the mocap reuses frames (and the controller then
+    # integrates the same measurement several times).
+    mc, rt = cfg.mocap, cfg.runtime
+    if rt.trigger == "clock" and rt.rate_hz > mc.expected_rate_hz * 1.01:
+        warn(
+            "runtime.rate_hz",
+            f"{rt.rate_hz:g} Hz is above mocap.expected_rate_hz ({mc.expected_rate_hz:g} Hz): "
+            f"{rt.rate_hz / mc.expected_rate_hz:.1f} cycles per frame, cycles will reuse frames "
+            "(use runtime.trigger: mocap or a lower rate)",
+        )
+    if sup.mocap_hold_s < 2.0 / mc.expected_rate_hz:
+        warn(
+            "supervisor.mocap_hold_s",
+            f"{sup.mocap_hold_s} s is under two mocap periods at {mc.expected_rate_hz:g} Hz: "
+            "every late frame puts the supervisor into hold",
+        )
+    fw = cfg.forward
+    if fw.enabled:
+        if fw.rate_hz > mc.expected_rate_hz * 1.01:
+            warn(
+                "forward.rate_hz",
+                f"{fw.rate_hz:g} Hz is above mocap.expected_rate_hz ({mc.expected_rate_hz:g} Hz): "
+                "poses are forwarded once per new frame, so the rate will be the mocap rate",
+            )
+        if cfg.mavlink.autopilot == "px4" and not 30.0 <= fw.rate_hz <= 50.0:
+            warn(
+                "forward.rate_hz",
+                f"{fw.rate_hz:g} Hz: PX4 EKF2 expects external vision at 30-50 Hz",
+            )
+        if (
+            cfg.mavlink.autopilot == "ardupilot"
+            and fw.message == "odometry"
+            and fw.frame == "local_ned"
+        ):
+            warn(
+                "forward.frame",
+                "ArduPilot takes ODOMETRY only with frame LOCAL_FRD / child BODY_FRD: "
+                "local_frd will be sent instead of local_ned",
+            )
+        if rt.dry_run:
+            warn("forward.enabled", "true, but runtime.dry_run opens no MAVLink: nothing is sent")
     return out
 
 

@@ -25,6 +25,9 @@ class MocapConfig(Strict):
     axes: Literal["ned", "y-up", "z-up", "enu"] = "ned"
     yaw_offset_deg: float = 0.0
     rcvbuf_bytes: int = Field(1 << 20, ge=4096)
+    # What the mocap system is set to stream at (the wire formats carry no rate): check-config
+    # compares it with the control and forwarding rates.
+    expected_rate_hz: float = Field(120.0, gt=0, le=2000, description="frames per second")
     # NatNet specifics
     natnet_server: str | None = None
     natnet_version: str | None = None
