@@ -49,6 +49,33 @@ class ObserverConfig(Strict):
     max_moment: float = Field(50.0, gt=0, description="clamp of |dist_M hat|, rad/s^2")
 
 
+class PrefilterConfig(Strict):
+    """Model-aided Kalman filter of the load state ahead of the controller (control/prefilter.py).
+
+    Off by default (the paper feeds the raw measurements). Noise figures are what the filter
+    assumes, not what the simulator adds.
+    """
+
+    enabled: bool = False
+    sigma_p: float = Field(0.05, gt=0, description="assumed std of the p_L measurement, m")
+    sigma_v: float = Field(0.1, gt=0, description="assumed std of the v_L measurement, m/s")
+    use_velocity: bool = Field(True, description="fuse the v_L measurement (else p_L only)")
+    accel_noise: float = Field(
+        0.5, gt=0, description="unmodelled acceleration, m/s^2/sqrt(Hz) (trust in the model)"
+    )
+    # Disturbance model: 'constant' (d is a random walk) or 'ramp' (d has a rate state, so a slowly
+    # rotating disturbance is tracked with a second-order lag).
+    dist_model: Literal["constant", "ramp"] = "constant"
+    dist_noise: float = Field(
+        2.0,
+        gt=0,
+        description="drive of d = Delta_F/m_A0: m/s^3/sqrt(Hz) (constant), m/s^4/sqrt(Hz) (ramp)",
+    )
+    # Feed the filter's d (= Delta_F hat / m_A0) to loop 2 instead of the v-DO's estimate.
+    disturbance_feed: bool = False
+    max_dist: float = Field(20.0, gt=0, description="clamp of |d|, m/s^2 (anti-windup)")
+
+
 class QuadGains(Strict):
     """The paper's conventional quadrotor baseline ('quad')."""
 
@@ -56,6 +83,19 @@ class QuadGains(Strict):
     k2: float = Field(2.4, gt=0)
     k_i: float = Field(1.5, ge=0)
     k_f: float = Field(15.0, gt=0)
+
+
+class AntiWindupConfig(Strict):
+    """Saturation handling beyond the force clamp of control/base.py (all off: the paper's)."""
+
+    # Loop 1: |K_p e_p| <= this (m/s, 0 = off): a large position error asks for a bounded approach
+    # speed instead of a force the vehicle cannot give.
+    max_approach_speed: float = Field(0.0, ge=0)
+    # Clamp the target force F_t to the limits before q_t (27), so the command filters (28), (34)
+    # follow a reachable cable direction.
+    saturate_targets: bool = False
+    # Hold the disturbance estimates (DO integrators, prefilter's d) while the force is clipped.
+    freeze_observers: bool = False
 
 
 class ControllerConfig(Strict):
@@ -70,6 +110,12 @@ class ControllerConfig(Strict):
     project_thrust: bool = False
     # Feed-forward of omega_Ld derivative in loop 4 (the paper's); can be turned off for noise.
     rate_feedforward: bool = True
+    # Low-pass (Hz, 0 = off) of the target force F_t ahead of the command filter (28), and of the
+    # omega_Ld_dot feed-forward of loop 4 (36)-(41): the two places velocity noise is amplified.
+    target_filter_hz: float = Field(0.0, ge=0)
+    feedforward_filter_hz: float = Field(0.0, ge=0)
+    anti_windup: AntiWindupConfig = AntiWindupConfig()
+    prefilter: PrefilterConfig = PrefilterConfig()
 
 
 class Limits(Strict):

@@ -43,8 +43,11 @@ class FiniteTimeObserver:
         self.d_hat = d
         self.d_out = d
 
-    def update(self, x: Vec3, f: Vec3, h: float) -> Vec3:
-        """Advance with measurement ``x`` and known part ``f`` of ``x_dot``; returns the estimate."""
+    def update(self, x: Vec3, f: Vec3, h: float, hold: bool = False) -> Vec3:
+        """Advance with measurement ``x`` and known part ``f`` of ``x_dot``; returns the estimate.
+
+        ``hold`` freezes the disturbance integrator (``d_hat_dot = 0``, conditional-integration
+        anti-windup) while the state estimate keeps tracking."""
         xh, dh = self.x_hat, self.d_hat
         ex, ey, ez = xh[0] - x[0], xh[1] - x[1], xh[2] - x[2]
         n = math.sqrt(ex * ex + ey * ey + ez * ez)
@@ -60,6 +63,8 @@ class FiniteTimeObserver:
             xh[1] + h * (f[1] + dh[1] - s1 * ey),
             xh[2] + h * (f[2] + dh[2] - s1 * ez),
         )
+        if hold:
+            return self.d_out
         dx, dy, dz = dh[0] - h * s2 * ex, dh[1] - h * s2 * ey, dh[2] - h * s2 * ez
         m = math.sqrt(dx * dx + dy * dy + dz * dz)
         if m > self.clamp:

@@ -58,6 +58,7 @@ class CompositeBackstepping:
         self.omega_Ld: Vec3 = (0.0, 0.0, 0.0)
         self.F_prev: Vec3 = (0.0, 0.0, -self.m_A0 * self.g)
         self.F_tf: Vec3 = self.F_prev
+        self.hold = False
         self.ff_f: Vec3 = (0.0, 0.0, 0.0)
         # do_F estimates an acceleration (dist_F / m_A0): its clamp is max_force / m_A0.
         self.do_F = FiniteTimeObserver(
@@ -84,6 +85,10 @@ class CompositeBackstepping:
         self.ff = c.rate_feedforward
         self.zero_init = c.init == "zero"
         self.a_tf = 2.0 * math.pi * c.target_filter_hz
+        aw = c.anti_windup
+        self.v_max = aw.max_approach_speed
+        self.sat_targets = aw.saturate_targets
+        self.freeze = aw.freeze_observers
         self.a_ff = 2.0 * math.pi * c.feedforward_filter_hz
         if hasattr(self, "do_F"):
             for do, clamp in (
@@ -109,11 +114,38 @@ class CompositeBackstepping:
             dF = self.pf.d  # type: ignore[union-attr]
         else:
             dF = self.do_F.d_out
-        ftx = m * (-kv * evx + kp2 * epx - kp * evx + ad[0]) - m * dF[0]
-        fty = m * (-kv * evy + kp2 * epy - kp * evy + ad[1]) - m * dF[1]
-        ftz = m * (-kv * evz - g + kp2 * epz - kp * evz + ad[2]) - m * dF[2]
+        c = self.v_max
+        xx, xy, xz = kp * epx, kp * epy, kp * epz
+        nx = math.sqrt(xx * xx + xy * xy + xz * xz) if c > 0.0 else 0.0
+        if nx > c > 0.0:
+            # Loop-1 anti-windup: v_Lt = -sat_c(K_p e_p) + p_Ld_dot, so a large error asks for an
+            # approach speed of at most c; v_Lt_dot is the analytic derivative of the saturated
+            # term (d/dt of c x/|x| = c/|x| (x_dot - x_hat (x_hat . x_dot)), x_dot = K_p e_p_dot).
+            k = c / nx
+            ux, uy, uz = xx / nx, xy / nx, xz / nx
+            dx_, dy_, dz_ = kp * (v[0] - vd[0]), kp * (v[1] - vd[1]), kp * (v[2] - vd[2])
+            dd = ux * dx_ + uy * dy_ + uz * dz_
+            evx, evy, evz = (
+                v[0] - (-k * xx + vd[0]),
+                v[1] - (-k * xy + vd[1]),
+                v[2] - (-k * xz + vd[2]),
+            )
+            ax_ = -k * (dx_ - ux * dd) + ad[0]
+            ay_ = -k * (dy_ - uy * dd) + ad[1]
+            az_ = -k * (dz_ - uz * dd) + ad[2]
+            ftx = m * (-kv * evx + ax_) - m * dF[0]
+            fty = m * (-kv * evy + ay_) - m * dF[1]
+            ftz = m * (-kv * evz - g + az_) - m * dF[2]
+        else:
+            ftx = m * (-kv * evx + kp2 * epx - kp * evx + ad[0]) - m * dF[0]
+            fty = m * (-kv * evy + kp2 * epy - kp * evy + ad[1]) - m * dF[1]
+            ftz = m * (-kv * evz - g + kp2 * epz - kp * evz + ad[2]) - m * dF[2]
         if ftz > self.eps_t:
             ftz = self.eps_t
+        if self.sat_targets:
+            # Command-filter anti-windup: keep F_t (hence q_t) inside the thrust and tilt limits, so
+            # the filters (28), (34) never integrate toward a direction the vehicle cannot reach.
+            (ftx, fty, ftz), _ = saturate_force((ftx, fty, ftz), self.limits)
         n = math.sqrt(ftx * ftx + fty * fty + ftz * ftz)
         q_t = (-ftx / n, -fty / n, -ftz / n)
         return (epx, epy, epz), (evx, evy, evz), (ftx, fty, ftz), q_t
@@ -127,6 +159,7 @@ class CompositeBackstepping:
         _, _, F_t, q_t = self._targets(state.p_L, state.v_L, ref)
         self.F_tf = F_t
         self.ff_f = (0.0, 0.0, 0.0)
+        self.hold = False
         if self.zero_init:
             self.q_d, self.omega_Ld = (0.0, 0.0, 1.0), (0.0, 0.0, 0.0)
         else:
@@ -147,7 +180,7 @@ class CompositeBackstepping:
         m_Q, l = self.m_Q, self.l
         pf = self.pf
         if pf is not None:
-            p, v = pf.update(state.p_L, state.v_L if self.pf_v else None, dt)
+            p, v = pf.update(state.p_L, state.v_L if self.pf_v else None, dt, self.hold)
         else:
             p, v = state.p_L, state.v_L
         e_p, e_v, F_t, q_t = self._targets(p, v, ref)
@@ -214,8 +247,9 @@ class CompositeBackstepping:
             w2 = wx * wx + wy * wy + wz * wz
             rad = (qx * Fo[0] + qy * Fo[1] + qz * Fo[2] - m_Q * l * w2) / self.m_A0
             u = (rad * qx, rad * qy, rad * qz + self.g)  # known part of v_L_dot (9)
+            self.hold = hold = self.freeze and sat
             if self.observers:
-                self._update_observers(state, v, u, Fo, dt)
+                self._update_observers(state, v, u, Fo, dt, hold)
             if pf is not None:
                 pf.set_input(u)
 
@@ -241,17 +275,19 @@ class CompositeBackstepping:
         m = self.m_A0
         return (m * d[0], m * d[1], m * d[2]) if self.observers else (0.0, 0.0, 0.0)
 
-    def _update_observers(self, s: SlungState, v: Vec3, u: Vec3, Fo: Vec3, h: float) -> None:
+    def _update_observers(
+        self, s: SlungState, v: Vec3, u: Vec3, Fo: Vec3, h: float, hold: bool = False
+    ) -> None:
         """v-DO (25) on the load velocity ``v`` used by the loops with the known part ``u`` of
         v_L_dot (9); omega-DO (38) with -q x F_o / (m_Q l) (11)."""
         qx, qy, qz = s.q
         m_Q, l = self.m_Q, self.l
         if not self.pf_d:
-            self.do_F.update(v, u, h)
+            self.do_F.update(v, u, h, hold)
         k = -1.0 / (m_Q * l)  # omega_dot nominal = -q x F_o / (m_Q l)
         fM = (
             k * (qy * Fo[2] - qz * Fo[1]),
             k * (qz * Fo[0] - qx * Fo[2]),
             k * (qx * Fo[1] - qy * Fo[0]),
         )
-        self.do_M.update(s.omega, fM, h)
+        self.do_M.update(s.omega, fM, h, hold)

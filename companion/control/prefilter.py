@@ -1,0 +1,188 @@
+"""Model-aided load-state estimator: a steady-state Kalman filter that fuses noisy measurements of
+the load position ``p_L`` (and, when available, velocity ``v_L``) with the reduced model's known
+acceleration (paper (9), spec "Truth model")::
+
+    v_L_dot = [(q.F_o) q - m_Q l |omega|^2 q] / m_A0 + g e3 + d            (9) with Delta_F/m_A0 = d
+
+Per axis the state is ``x = [p, v, d]`` with ``p_dot = v``, ``v_dot = u + d``, ``d_dot = w_d``, where
+``u`` is the known part above (computed by the controller from the applied force ``F_o``, the cable
+direction ``q`` and rate ``omega``) and ``d`` the lumped disturbance acceleration ``Delta_F / m_A0``
+(12) plus the mass error. Because the model is accurate, the filter can trust it much more than the
+measurement: case 3's 0.1 m/s velocity noise drops to a few mm/s without the lag of a plain
+low-pass. ``d`` is a by-product: the same quantity the v-DO (25) estimates, without its chattering.
+
+The three axes share one model, so one constant gain matrix (3x2 with velocity, 3x1 position only)
+is computed at construction from the discrete algebraic Riccati equation; the hot path is plain
+float arithmetic (about 50 flops). A sample time that differs from the design one by more than 10 %
+gets its own gain (cached). Pure: no I/O, no clock. Reusable by the runtime estimator.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from companion.config.core import PrefilterConfig
+from companion.types import Vec3
+
+Gain = tuple[tuple[float, ...], ...]
+
+
+def steady_state_gain(
+    h: float,
+    sigma_p: float,
+    sigma_v: float | None,
+    accel_noise: float,
+    dist_noise: float,
+    ramp: bool = False,
+) -> Gain:
+    """Steady-state Kalman gain of the per-axis model ``[p, v, d, j]`` sampled at ``h``.
+
+    ``p_dot = v``, ``v_dot = u + d + w_a``, ``d_dot = j`` and ``j_dot = w_d`` (``ramp``: the
+    disturbance is locally a ramp, which tracks a slowly rotating one, e.g. the load's drag on a
+    circle, with a second-order instead of first-order lag), or ``d_dot = w_d`` and ``j = 0``.
+    ``accel_noise`` (m/s^2/sqrt(Hz)) is the intensity of ``w_a``, the model's unmodelled
+    acceleration; ``dist_noise`` that of ``w_d`` (m/s^3/sqrt(Hz), or m/s^4/sqrt(Hz) with ``ramp``).
+    Measurements: ``p`` with std ``sigma_p`` and, unless ``sigma_v`` is None, ``v`` with std
+    ``sigma_v``. Returns the rows of K, one per state (``j``'s row is zero without ``ramp``).
+    """
+    n = 4 if ramp else 3
+    Ac = np.diag(np.ones(n - 1), 1)  # continuous chain p <- v <- d (<- j)
+    G = np.zeros((n, 2))
+    G[1, 0], G[n - 1, 1] = 1.0, 1.0
+    Qc = np.diag([accel_noise**2, dist_noise**2])
+
+    def expm(t: float) -> np.ndarray:  # Ac is nilpotent: the series is exact
+        E, term = np.eye(n), np.eye(n)
+        for k in range(1, n):
+            term = term @ Ac * (t / k)
+            E = E + term
+        return E
+
+    A = expm(h)
+    # Q = int_0^h e^(A s) G Qc G' e^(A' s) ds, midpoint rule (the integrand is a polynomial).
+    Q = np.zeros((n, n))
+    m = 64
+    for i in range(m):
+        E = expm((i + 0.5) * h / m) @ G
+        Q += E @ Qc @ E.T * (h / m)
+    if sigma_v is None:
+        H = np.zeros((1, n))
+        H[0, 0] = 1.0
+        R = np.array([[max(sigma_p, 1e-6) ** 2]])
+    else:
+        H = np.zeros((2, n))
+        H[0, 0], H[1, 1] = 1.0, 1.0
+        R = np.diag([max(sigma_p, 1e-6) ** 2, max(sigma_v, 1e-6) ** 2])
+    P = np.eye(n)
+    K = np.zeros((n, H.shape[0]))
+    for _ in range(200000):
+        Pp = A @ P @ A.T + Q
+        K_new = Pp @ H.T @ np.linalg.inv(H @ Pp @ H.T + R)
+        P = (np.eye(n) - K_new @ H) @ Pp
+        done = np.max(np.abs(K_new - K)) < 1e-12
+        K = K_new
+        if done:
+            break
+    rows = [tuple(float(k) for k in row) for row in K]
+    if not ramp:
+        rows.append(tuple(0.0 for _ in range(H.shape[0])))
+    return tuple(rows)  # type: ignore[return-value]
+
+
+class LoadStateFilter:
+    """Kalman filter ``[p, v, d]`` x 3 axes with a known acceleration input (module docstring).
+
+    Use: ``reset(p, v)``, then every sample ``update(z_p, z_v, h)`` (``z_v`` None when only the
+    position is measured), and ``set_input(u)`` with the known acceleration that will act until the
+    next sample (zero-order hold). ``p``, ``v``, ``d`` are the estimates after the last update.
+    """
+
+    __slots__ = ("cfg", "h0", "_gains", "p", "v", "d", "j", "u", "ready")
+
+    def __init__(self, cfg: PrefilterConfig, h: float) -> None:
+        self.cfg = cfg
+        self.h0 = h
+        self._gains: dict[tuple[float, bool], Gain] = {}
+        self.p: Vec3 = (0.0, 0.0, 0.0)
+        self.v: Vec3 = (0.0, 0.0, 0.0)
+        self.d: Vec3 = (0.0, 0.0, 0.0)
+        self.j: Vec3 = (0.0, 0.0, 0.0)
+        self.u: Vec3 = (0.0, 0.0, 0.0)
+        self.ready = False
+        self.gain(h, True)
+        self.gain(h, False)
+
+    def gain(self, h: float, with_v: bool) -> Gain:
+        """The gain for sample time ``h`` (the design one unless ``h`` is >10 % off)."""
+        if abs(h - self.h0) <= 0.1 * self.h0:
+            h = self.h0
+        key = (round(h, 6), with_v)
+        g = self._gains.get(key)
+        if g is None:
+            c = self.cfg
+            g = steady_state_gain(
+                h,
+                c.sigma_p,
+                c.sigma_v if with_v else None,
+                c.accel_noise,
+                c.dist_noise,
+                c.dist_model == "ramp",
+            )
+            self._gains[key] = g
+        return g
+
+    def reset(self, p: Vec3, v: Vec3, d: Vec3 = (0.0, 0.0, 0.0)) -> None:
+        self.p, self.v, self.d = p, v, d
+        self.j = (0.0, 0.0, 0.0)
+        self.u = (0.0, 0.0, 0.0)
+        self.ready = True
+
+    def set_input(self, u: Vec3) -> None:
+        """Known acceleration (m/s^2) over the coming sample interval."""
+        self.u = u
+
+    def update(
+        self, z_p: Vec3, z_v: Vec3 | None, h: float, hold: bool = False
+    ) -> tuple[Vec3, Vec3]:
+        """Predict over ``h`` with the held input, then correct with the measurements.
+
+        ``hold`` keeps the disturbance states ``d``, ``j`` (anti-windup while saturated)."""
+        if not self.ready:
+            self.reset(z_p, z_v if z_v is not None else (0.0, 0.0, 0.0))
+            return self.p, self.v
+        p, v, d, j, u = self.p, self.v, self.d, self.j, self.u
+        hh, hhh = 0.5 * h * h, h * h * h / 6.0
+        ax, ay, az = u[0] + d[0], u[1] + d[1], u[2] + d[2]
+        jx, jy, jz = j
+        px = p[0] + h * v[0] + hh * ax + hhh * jx
+        py = p[1] + h * v[1] + hh * ay + hhh * jy
+        pz = p[2] + h * v[2] + hh * az + hhh * jz
+        vx, vy, vz = v[0] + h * ax + hh * jx, v[1] + h * ay + hh * jy, v[2] + h * az + hh * jz
+        dx, dy, dz = d[0] + h * jx, d[1] + h * jy, d[2] + h * jz
+        rx, ry, rz = z_p[0] - px, z_p[1] - py, z_p[2] - pz
+        if z_v is not None:
+            (k0, c0), (k1, c1), (k2, c2), (k3, c3) = self.gain(h, True)
+            sx, sy, sz = z_v[0] - vx, z_v[1] - vy, z_v[2] - vz
+            px, py, pz = px + k0 * rx + c0 * sx, py + k0 * ry + c0 * sy, pz + k0 * rz + c0 * sz
+            vx, vy, vz = vx + k1 * rx + c1 * sx, vy + k1 * ry + c1 * sy, vz + k1 * rz + c1 * sz
+            dx, dy, dz = dx + k2 * rx + c2 * sx, dy + k2 * ry + c2 * sy, dz + k2 * rz + c2 * sz
+            jx, jy, jz = jx + k3 * rx + c3 * sx, jy + k3 * ry + c3 * sy, jz + k3 * rz + c3 * sz
+        else:
+            (k0,), (k1,), (k2,), (k3,) = self.gain(h, False)
+            px, py, pz = px + k0 * rx, py + k0 * ry, pz + k0 * rz
+            vx, vy, vz = vx + k1 * rx, vy + k1 * ry, vz + k1 * rz
+            dx, dy, dz = dx + k2 * rx, dy + k2 * ry, dz + k2 * rz
+            jx, jy, jz = jx + k3 * rx, jy + k3 * ry, jz + k3 * rz
+        if hold:
+            self.p, self.v = (px, py, pz), (vx, vy, vz)
+            return self.p, self.v
+        self.j = (jx, jy, jz)
+        lim = self.cfg.max_dist
+        n = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if n > lim:  # anti-windup, as the DO's clamp
+            k = lim / n
+            dx, dy, dz = dx * k, dy * k, dz * k
+        self.p, self.v, self.d = (px, py, pz), (vx, vy, vz), (dx, dy, dz)
+        return self.p, self.v
