@@ -447,13 +447,18 @@ class Runtime:
         veh = frame.vehicle
         if veh is None or not veh.valid or now - self._t_forward < self._forward_period:
             return
-        self._t_forward = now
+        # Advance the schedule by one period rather than to "now": sends wait for the next cycle,
+        # and restarting from "now" would lower the rate (30 Hz at a 100 Hz loop gave 25 Hz).
+        nxt = self._t_forward + self._forward_period
+        self._t_forward = nxt if now - nxt < self._forward_period else now
         link, fwd = self.link, self.cfg.forward
         # Stamp with the exposure (receive) time on the companion's boot clock, not the send time.
         usec = max(0, int(link.time_boot_ms() * 1000 - (now - frame.t_recv) * 1e6))
         if fwd.message == "odometry":
             v = st.v_Q if st is not None else None
-            link.send_odometry(usec, veh.p, veh.quat, v, frame=fwd.frame)
+            # ArduPilot takes ODOMETRY only in LOCAL_FRD / BODY_FRD (spec mavlink.md).
+            frame_id = "local_frd" if self.cfg.mavlink.autopilot == "ardupilot" else fwd.frame
+            link.send_odometry(usec, veh.p, veh.quat, v, frame=frame_id)
         else:
             link.send_vision_position_estimate(usec, veh.p, veh.quat)
 
