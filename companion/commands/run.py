@@ -85,6 +85,7 @@ class _StartupBuffer(logging.Handler):
 
 def main(args: argparse.Namespace) -> int:
     from companion.runtime.loop import Runtime, StartupError
+    from companion.runtime.sdnotify import JournalFormatter, ServiceHooks, stderr_is_journal
 
     overrides = _overrides(args)
     try:
@@ -108,7 +109,13 @@ def main(args: argparse.Namespace) -> int:
     root = logging.getLogger()
     root.setLevel(logging.DEBUG if args.verbose else logging.INFO)
     stream = logging.StreamHandler(sys.stderr)
-    stream.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    # Under systemd (stderr is the journal) one "<priority>name: message" line per event;
+    # journald adds the time. Otherwise the plain timestamped format. Never colours.
+    stream.setFormatter(
+        JournalFormatter()
+        if stderr_is_journal()
+        else logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
+    )
     buffer = _StartupBuffer()
     root.addHandler(buffer)
 
@@ -124,6 +131,9 @@ def main(args: argparse.Namespace) -> int:
     for w in loaded.warnings:
         logging.getLogger("companion.config").warning("%s", w)  # located: file:line: key
     rt = Runtime(cfg, log_path=args.log, duration=args.duration, report=report)
+    # sd_notify / watchdog / SIGHUP reload (same file, same overrides). Mocap forwarding to the
+    # autopilot's estimator is part of the loop itself (Runtime._forward).
+    ServiceHooks(rt, loaded.path, overrides)
     try:
         result = asyncio.run(rt.run())
     except StartupError as exc:
