@@ -13,9 +13,11 @@ import asyncio
 import hashlib
 import importlib
 import logging
+import struct
 import time
 from collections import Counter
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -56,6 +58,34 @@ def load_signing_key(path: str | Path) -> bytes:
     if not phrase:
         raise SigningKeyError(f"signing key file {p}: empty; expected 32 raw bytes or a passphrase")
     return hashlib.sha256(phrase.encode("utf-8")).digest()
+
+
+def check_signature(mav: Any, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+    """MAVLink 2 signature check of one signed frame, the signature verified first.
+
+    Same rules as pymavlink's ``MAVLink.check_signature`` (HMAC-SHA256 of key + frame, first 6
+    bytes; per-(link, system, component) stream timestamps strictly increasing; a new stream at
+    most one minute behind our clock), but a stream's timestamp is recorded only once the
+    signature is good, so a forged or corrupted frame cannot move it.
+    """
+    s = mav.signing
+    h = hashlib.sha256()
+    h.update(s.secret_key)
+    h.update(msgbuf[:-6])
+    if h.digest()[:6] != bytes(msgbuf[-6:]):
+        return False
+    tlow, thigh = struct.unpack("<IH", msgbuf[-12:-6])
+    timestamp = tlow + (thigh << 32)
+    stream = (msgbuf[-13], src_system, src_component)
+    last = s.stream_timestamps.get(stream)
+    if last is not None:
+        if timestamp <= last:
+            return False  # replay, or older than what this stream already sent
+    elif timestamp + 6_000_000 < s.timestamp:
+        return False  # a new stream more than a minute (10 us units) in the past
+    s.stream_timestamps[stream] = timestamp
+    s.timestamp = max(s.timestamp, timestamp)
+    return True
 
 
 def dialect_module(dialect: str) -> ModuleType:
@@ -133,6 +163,9 @@ class MavEndpoint:
             if self._allow_unsigned is not None:
                 allow = self._allow_unsigned
                 s.allow_unsigned_callback = lambda _mav, msg_id: allow(msg_id)
+            # pymavlink's own check records a stream's timestamp before it verifies the signature:
+            # one forged frame with a far-future timestamp then locks the real sender out.
+            mav.check_signature = partial(check_signature, mav)
         fd = getattr(self.conn, "fd", None)
         try:
             if fd is None:
