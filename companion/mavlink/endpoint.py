@@ -131,6 +131,12 @@ class MavEndpoint:
         self.crc_errors = 0
         self.signing_rejections = 0
         self.send_errors = 0
+        self.truncated = 0  # datagrams that ended inside a frame (the partial frame is dropped)
+        self.unknown_ids = 0  # frames of message ids the dialect does not know (no CRC check)
+        # One datagram carries whole frames: a partial frame left at its end is dropped, so a
+        # truncated datagram cannot swallow the valid frames of the next ones. Streams (serial,
+        # TCP) keep the parser's buffer across reads.
+        self.datagram = url.startswith("udp")
 
     # -- lifecycle -------------------------------------------------------------------------------
     def open(self) -> None:
@@ -222,12 +228,19 @@ class MavEndpoint:
     def feed(self, data: bytes) -> None:
         """Parse raw bytes and dispatch the messages (also usable for tests and replays)."""
         t = self._clock()
+        mav = self.mav
         try:
-            msgs = self.mav.parse_buffer(data)
+            msgs = mav.parse_buffer(data)
         except Exception as exc:  # noqa: BLE001 - pymavlink raises bare MAVError/struct errors
             self.bad_packets += 1
             log.debug("mavlink parse error: %s", exc)
+            if self.datagram:
+                self._reset_parser()
             return
+        if self.datagram and mav.buf_len() > 0:
+            self.bad_packets += 1
+            self.truncated += 1
+            self._reset_parser()
         if not msgs:
             return
         for m in msgs:
@@ -240,11 +253,22 @@ class MavEndpoint:
                 elif "CRC" in reason:
                     self.crc_errors += 1
                 continue
+            if mtype.startswith("UNKNOWN_"):
+                # One counter, not one per id: random bytes would grow the Counter without bound.
+                self.unknown_ids += 1
+                continue
             self.received[mtype] += 1
             try:
                 self._on_message(m, t)
             except Exception:  # a handler bug must not kill the reader
                 log.exception("mavlink handler failed on %s", mtype)
+
+    def _reset_parser(self) -> None:
+        mav = self.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = self.mod.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
 
     # -- send ------------------------------------------------------------------------------------
     def send(self, msg: Any) -> None:
@@ -268,6 +292,8 @@ class MavEndpoint:
             "bad_packets": self.bad_packets,
             "crc_errors": self.crc_errors,
             "signing_rejections": self.signing_rejections,
+            "truncated": self.truncated,
+            "unknown_ids": self.unknown_ids,
             "send_errors": self.send_errors,
             "signed": bool(s is not None and s.secret_key is not None),
         }
