@@ -33,8 +33,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     p.add_argument("--duration", type=float, default=15.0, help="mission seconds (default 15)")
     p.add_argument("--out", default="out/demo", help="directory for the flight log and figures")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override for both processes")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override for both processes",
+    )
     p.add_argument("--no-plot", action="store_true", help="skip the figures")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
@@ -91,25 +96,57 @@ def main(args: argparse.Namespace) -> int:
     common = [f"--set={s}" for s in args.set]
     py = [sys.executable, "-m", "companion.cli"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    vehicle_cmd = py + [
-        "vehicle", "--config", cfg_path, "--autopilot", args.autopilot,
-        "--mavlink", f"udpout:127.0.0.1:{mav_port}", "--mocap-to", f"127.0.0.1:{mocap_port}",
-    ] + common
-    run_cmd = py + [
-        "run", "--config", cfg_path, "--autopilot", args.autopilot,
-        "--mavlink", f"udpin:127.0.0.1:{mav_port}", "--mocap-listen", f"127.0.0.1:{mocap_port}",
-        "--duration", str(args.duration + 10.0), "--log", str(log), "--json",
-        f"--set=mission.duration={args.duration}",
-    ] + common
+    vehicle_cmd = (
+        py
+        + [
+            "vehicle",
+            "--config",
+            cfg_path,
+            "--autopilot",
+            args.autopilot,
+            "--mavlink",
+            f"udpout:127.0.0.1:{mav_port}",
+            "--mocap-to",
+            f"127.0.0.1:{mocap_port}",
+        ]
+        + common
+    )
+    run_cmd = (
+        py
+        + [
+            "run",
+            "--config",
+            cfg_path,
+            "--autopilot",
+            args.autopilot,
+            "--mavlink",
+            f"udpin:127.0.0.1:{mav_port}",
+            "--mocap-listen",
+            f"127.0.0.1:{mocap_port}",
+            "--duration",
+            str(args.duration + 10.0),
+            "--log",
+            str(log),
+            "--json",
+            f"--set=mission.duration={args.duration}",
+        ]
+        + common
+    )
     if not args.json:
-        print(f"demo: vehicle ({args.autopilot}) -> udp 127.0.0.1:{mav_port} (MAVLink), "
-              f"127.0.0.1:{mocap_port} (QSLM mocap); companion flies {args.duration:g} s of "
-              f"{loaded.config.mission.reference.kind}", flush=True)
+        print(
+            f"demo: vehicle ({args.autopilot}) -> udp 127.0.0.1:{mav_port} (MAVLink), "
+            f"127.0.0.1:{mocap_port} (QSLM mocap); companion flies {args.duration:g} s of "
+            f"{loaded.config.mission.reference.kind}",
+            flush=True,
+        )
     # The companion binds first (udpin), then the vehicle starts sending to it.
-    run = subprocess.Popen(run_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    run = subprocess.Popen(
+        run_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
     time.sleep(0.3)
-    vehicle = subprocess.Popen(vehicle_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                               text=True, env=env)
+    vehicle = subprocess.Popen(
+        vehicle_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
+    )
     try:
         r_out, r_err = run.communicate(timeout=args.duration + 60.0)
     except subprocess.TimeoutExpired:
@@ -140,14 +177,21 @@ def main(args: argparse.Namespace) -> int:
         "latency_p50_ms": summary.get("latency_p50_ms"),
         "vehicle_overruns": int(vstats["overruns"]) if "overruns" in vstats else None,
         "floor_events": int(vstats["floor_events"]) if "floor_events" in vstats else None,
+        "vehicle_mode": vstats.get("mode"),
+        "vehicle_setpoints_received": int(vstats["received"]) if "received" in vstats else None,
+        "transitions": summary.get("transitions", []),
         "log_path": str(log) if log.exists() else None,
         "plot_dir": None,
         "companion_exit": run.returncode,
     }
     if log.exists() and not args.no_plot:
         plot_dir = out / f"plots-{args.autopilot}-{stamp}"
-        p = subprocess.run(py + ["plot", str(log), "--out", str(plot_dir)], capture_output=True,
-                           text=True, timeout=120)
+        p = subprocess.run(
+            py + ["plot", str(log), "--out", str(plot_dir)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         if p.returncode == 0:
             result["plot_dir"] = str(plot_dir)
     ok = run.returncode == 0 and result["result"] == "DONE"
@@ -155,10 +199,12 @@ def main(args: argparse.Namespace) -> int:
         print(json.dumps(result))
     else:
         f = lambda x: "n/a" if x is None else f"{x:.3f} m"  # noqa: E731
-        print(f"demo: {result['result']} ({result['reason']}); RMSE {f(full)} over the flight, "
-              f"{f(steady)} for t >= 5 s; aborts {result['aborts']}, mocap drops "
-              f"{result['mocap_drops']}, late cycles {result['late_cycles']}, vehicle overruns "
-              f"{result['vehicle_overruns']}, floor events {result['floor_events']}")
+        print(
+            f"demo: {result['result']} ({result['reason']}); RMSE {f(full)} over the flight, "
+            f"{f(steady)} for t >= 5 s; aborts {result['aborts']}, mocap drops "
+            f"{result['mocap_drops']}, late cycles {result['late_cycles']}, vehicle overruns "
+            f"{result['vehicle_overruns']}, floor events {result['floor_events']}"
+        )
         print(f"log: {result['log_path']}")
         print(f"plots: {result['plot_dir']}")
         if not ok:

@@ -45,3 +45,7 @@ class SimVehicleConfig(Strict):
     disturbances: bool = Field(True, description="plant disturbances (plant.quad_disturbance...)")
     signing_key_file: str | None = Field(None, description="MAVLink2 signing key (32 B or phrase)")
     seed: int = 0
+    # A scripted pilot: flips the RC mode switch this long after the vehicle entered the
+    # companion's mode (OFFBOARD / GUIDED), as a pilot taking over mid-flight would.
+    pilot_takeover_after_s: float | None = Field(None, gt=0)
+    pilot_takeover_mode: Literal["posctl", "hold", "land"] = "posctl"

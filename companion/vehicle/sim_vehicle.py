@@ -268,6 +268,11 @@ class SimVehicle:
         """Offboard-loss failsafe (PX4) and guided timeout (ArduPilot)."""
         if not self.in_companion_mode():
             return
+        after = self.sv.pilot_takeover_after_s
+        if after is not None and t - self._mode_t >= after:
+            self._statustext(f"RC: pilot switched to {self.sv.pilot_takeover_mode}", 4)
+            self._set_mode(self.sv.pilot_takeover_mode)
+            return
         if self.ap == "px4":
             if not self._sp_fresh(t, self.sv.com_of_loss_t):
                 self.failsafes += 1
