@@ -1,0 +1,95 @@
+"""``companion montecarlo``: robustness statistics over sampled model errors and seeds."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from companion.config import ConfigError, load_config
+
+HELP = "Monte Carlo runs over +-30 % model errors and noise/gust seeds: median/p95 RMSE, failures"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default="robust", help="YAML file or shipped config name")
+    p.add_argument("--runs", type=int, default=50, help="number of runs")
+    p.add_argument("--workers", type=int, default=1, help="processes")
+    p.add_argument("--scenario", default="circle-noise", help="scenario name or FILE")
+    p.add_argument("--seed", type=int, default=0, help="seed of the draws")
+    p.add_argument("--spread", type=float, default=0.3, help="relative model error, uniform +-")
+    p.add_argument("--fail-rmse", type=float, default=0.2, help="failure bound, m (steady RMSE)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--runs-detail", action="store_true", help="include every run in the JSON")
+    p.add_argument("--plot", metavar="DIR", help="write the RMSE histogram PNG to DIR")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+
+def _clean(v: object) -> object:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_clean(x) for x in v]
+    return v
+
+
+def main(args: argparse.Namespace) -> int:
+    from companion.sim.montecarlo import (
+        format_table,
+        plot_histogram,
+        run_montecarlo,
+        summarize,
+        timed,
+    )
+    from companion.sim.scenarios import with_scenario
+
+    if args.runs < 1 or args.workers < 1:
+        print("error: --runs and --workers must be >= 1", file=sys.stderr)
+        return 2
+    sets = list(args.set)
+    try:
+        loaded = load_config(args.config, [s for s in sets if not s.startswith("scenario.")])
+        cfg = with_scenario(loaded.config, args.scenario, sets)
+    except (ConfigError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        results, wall = timed(
+            run_montecarlo,
+            cfg,
+            args.runs,
+            workers=args.workers,
+            seed=args.seed,
+            spread=args.spread,
+            fail_rmse=args.fail_rmse,
+            progress=not args.no_progress,
+        )
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    s = summarize(results, args.fail_rmse)
+    s.update(
+        config=str(loaded.path) if loaded.path else None,
+        scenario=cfg.scenario.name,
+        controller=cfg.controller.type,
+        seed=args.seed,
+        spread=args.spread,
+        workers=args.workers,
+        wall_time_s=wall,
+    )
+    if args.plot:
+        s["plot"] = str(plot_histogram(results, args.plot, args.fail_rmse))
+    if args.runs_detail:
+        s["results"] = results
+    if args.json:
+        print(json.dumps(_clean(s)))
+    else:
+        print(format_table(s, f"{cfg.scenario.name} / {cfg.controller.type} ({args.config})"))
+        print(f"wall {wall:.1f} s on {args.workers} worker(s)")
+        if args.plot:
+            print(f"plot: {s['plot']}")
+    return 0

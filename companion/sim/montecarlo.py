@@ -1,0 +1,227 @@
+"""Monte Carlo robustness runs (issue 6, item 4): model errors and noise/gust seeds, in parallel.
+
+Each run draws independent uniform factors in ``[1 - spread, 1 + spread]`` (default +-30 %) on the
+truth plant's ``load_mass``, ``cable_length``, ``quad_mass`` and ``thrust_scale`` (the controller
+keeps its nominal model, ``vehicle``), and its own seed, which drives the measurement noise and the
+Dryden-like turbulence of ``plant.gust`` (companion.sim.offline.simulate). A run fails when it
+diverged, its steady RMSE (``t >= scenario.steady_after``) exceeds ``fail_rmse`` (0.2 m), or the
+cable went slack.
+
+Parallel over processes with ``concurrent.futures`` and the ``spawn`` start method (safe on every
+platform, no fork of a threaded parent); the work item is a plain dict so pickling is cheap.
+
+Why not a vectorised (numpy, all runs at once) simulation: one run of 15 s costs ~0.35 s of plain
+float arithmetic (1500 controller steps, 15000 RK4 truth sub-steps). A numpy op costs ~1-2 us
+whatever the batch size up to ~1000, and the truth derivative alone is ~150 ops, so one batched
+15 s run costs ~4 x 150 x 15000 x 1.5 us ~ 13 s: it pays only above ~40 runs per process and needs
+a second implementation of the plant and the controller to keep in step with the scalar one. At
+the 200 runs of the README on 2 cores the scalar runs take ~35 s; not worth the duplication.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.config import Config
+
+FACTORS = ("load_mass", "cable_length", "quad_mass", "thrust_scale")
+FAIL_RMSE_M = 0.2
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One Monte Carlo draw: its index, seed and the multiplicative plant errors."""
+
+    index: int
+    seed: int
+    load_mass: float
+    cable_length: float
+    quad_mass: float
+    thrust_scale: float
+
+
+def draw_samples(n: int, seed: int = 0, spread: float = 0.3) -> list[Sample]:
+    """``n`` reproducible draws: uniform factors in [1 - spread, 1 + spread], distinct seeds."""
+    if not 0.0 <= spread < 1.0:
+        raise ValueError(f"spread must be in [0, 1), got {spread}")
+    rng = np.random.default_rng(seed)
+    f = rng.uniform(1.0 - spread, 1.0 + spread, size=(n, len(FACTORS)))
+    seeds = rng.integers(0, 2**31 - 1, size=n)
+    return [Sample(i, int(seeds[i]), *(float(x) for x in f[i])) for i in range(n)]
+
+
+def apply_sample(cfg: Config, s: Sample) -> Config:
+    """A copy of ``cfg`` whose truth plant carries the sample's model errors."""
+    data = cfg.model_dump()
+    p = data["plant"]
+    p["load_mass"] *= s.load_mass
+    p["cable_length"] *= s.cable_length
+    p["quad_mass"] *= s.quad_mass
+    p["thrust_scale"] *= s.thrust_scale
+    return Config.model_validate(data)
+
+
+def run_one(item: tuple[dict[str, Any], dict[str, Any], float]) -> dict[str, Any]:
+    """Worker: one closed-loop run of a sample (top-level, picklable, spawn-safe)."""
+    from companion.sim.metrics import compute_metrics
+    from companion.sim.offline import simulate
+
+    cfg_data, sample_data, fail_rmse = item
+    s = Sample(**sample_data)
+    cfg = apply_sample(Config.model_validate(cfg_data), s)
+    try:
+        res = simulate(cfg, seed=s.seed)
+        m = compute_metrics(res, steady_after=cfg.scenario.steady_after)
+    except Exception as exc:  # noqa: BLE001 - a crashed run is a failed run, not a crashed tool
+        m = {"rmse_steady_m": math.nan, "diverged": True, "slack": False, "notes": [repr(exc)]}
+    rmse = m["rmse_steady_m"]
+    reasons = []
+    if m["diverged"]:
+        reasons.append("diverged")
+    if not (isinstance(rmse, float) and math.isfinite(rmse)) or rmse > fail_rmse:
+        reasons.append("rmse")
+    if m["slack"]:
+        reasons.append("slack")
+    return {
+        **asdict(s),
+        "rmse_steady_m": rmse,
+        "rmse_m": m.get("rmse_m", math.nan),
+        "max_error_steady_m": m.get("max_error_steady_m", math.nan),
+        "saturated_fraction": m.get("saturated_fraction", math.nan),
+        "min_tension_n": m.get("min_tension_n", math.nan),
+        "slack": bool(m["slack"]),
+        "diverged": bool(m["diverged"]),
+        "failed": bool(reasons),
+        "reasons": reasons,
+        "wall_time_s": m.get("wall_time_s", math.nan),
+    }
+
+
+def run_montecarlo(
+    cfg: Config,
+    runs: int,
+    workers: int = 1,
+    seed: int = 0,
+    spread: float = 0.3,
+    fail_rmse: float = FAIL_RMSE_M,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run ``runs`` samples of ``cfg`` (its scenario) over ``workers`` processes; results in
+    sample order. A tqdm bar goes to stderr when ``progress``."""
+    from tqdm import tqdm
+
+    data = cfg.model_dump()
+    items = [(data, asdict(s), fail_rmse) for s in draw_samples(runs, seed, spread)]
+    out: list[dict[str, Any] | None] = [None] * runs
+    bar = tqdm(total=runs, desc="montecarlo", unit="run", file=sys.stderr, disable=not progress)
+    try:
+        if workers <= 1:
+            for i, it in enumerate(items):
+                out[i] = run_one(it)
+                bar.update(1)
+        else:
+            ctx = mp.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
+                futs = {ex.submit(run_one, it): i for i, it in enumerate(items)}
+                for f in as_completed(futs):
+                    out[futs[f]] = f.result()
+                    bar.update(1)
+    finally:
+        bar.close()
+    return [r for r in out if r is not None]
+
+
+def summarize(results: list[dict[str, Any]], fail_rmse: float = FAIL_RMSE_M) -> dict[str, Any]:
+    """Median / p95 / max steady RMSE (finite runs), failures and their reasons."""
+    e = np.array([r["rmse_steady_m"] for r in results], dtype=float)
+    fin = e[np.isfinite(e)]
+
+    def q(p: float) -> float | None:
+        return float(np.percentile(fin, p)) if fin.size else None
+
+    reasons: dict[str, int] = {"diverged": 0, "rmse": 0, "slack": 0}
+    for r in results:
+        for k in r["reasons"]:
+            reasons[k] = reasons.get(k, 0) + 1
+    return {
+        "runs": len(results),
+        "median_rmse_steady_m": q(50),
+        "p95_rmse_steady_m": q(95),
+        "max_rmse_steady_m": float(fin.max()) if fin.size else None,
+        "failures": int(sum(r["failed"] for r in results)),
+        "failure_reasons": reasons,
+        "fail_rmse_m": fail_rmse,
+        "slack_runs": int(sum(r["slack"] for r in results)),
+        "mean_saturated_fraction": float(np.nanmean([r["saturated_fraction"] for r in results]))
+        if results
+        else None,
+    }
+
+
+def format_table(summary: dict[str, Any], label: str = "") -> str:
+    """The summary as a small fixed-width table."""
+
+    def f(x: float | None) -> str:
+        return "n/a" if x is None else f"{x:.3f}"
+
+    rs = summary["failure_reasons"]
+    rows = [
+        ("runs", str(summary["runs"])),
+        ("median steady RMSE (m)", f(summary["median_rmse_steady_m"])),
+        ("p95 steady RMSE (m)", f(summary["p95_rmse_steady_m"])),
+        ("max steady RMSE (m)", f(summary["max_rmse_steady_m"])),
+        (
+            "failures",
+            f"{summary['failures']} (diverged {rs.get('diverged', 0)}, RMSE > "
+            f"{summary['fail_rmse_m']:g} m {rs.get('rmse', 0)}, slack {rs.get('slack', 0)})",
+        ),
+        ("mean saturated fraction", f(summary["mean_saturated_fraction"])),
+    ]
+    w = max(len(k) for k, _ in rows)
+    head = [f"Monte Carlo {label}".rstrip()] if label else []
+    return "\n".join(head + [f"{k:<{w}}  {v}" for k, v in rows])
+
+
+def plot_histogram(
+    results: list[dict[str, Any]], out_dir: str | Path, fail_rmse: float = FAIL_RMSE_M
+) -> Path:
+    """PNG histogram of the steady RMSE (matplotlib, Agg backend); returns the file."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = Path(out_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    e = np.array([r["rmse_steady_m"] for r in results], dtype=float)
+    e = e[np.isfinite(e)]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    if e.size:
+        ax.hist(np.minimum(e, 4 * fail_rmse), bins=30, color="tab:blue", alpha=0.8)
+        ax.axvline(np.median(e), color="k", ls="--", label=f"median {np.median(e):.3f} m")
+        ax.axvline(np.percentile(e, 95), color="tab:orange", ls="--", label="p95")
+    ax.axvline(fail_rmse, color="tab:red", label=f"failure > {fail_rmse:g} m")
+    ax.set_xlabel("steady RMSE of the load position (m), clipped at 4x the failure bound")
+    ax.set_ylabel("runs")
+    ax.set_title(f"Monte Carlo, {len(results)} runs")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = d / "montecarlo_rmse_hist.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def timed(fn: Any, *a: Any, **k: Any) -> tuple[Any, float]:
+    """``(fn(*a, **k), wall seconds)``."""
+    t0 = time.perf_counter()
+    return fn(*a, **k), time.perf_counter() - t0
