@@ -16,7 +16,7 @@ import logging
 import math
 import struct
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -51,6 +51,8 @@ MAV_ESTIMATOR_TYPE_VISION = 2
 
 # Attitude + thrust, body rates ignored (bits 1, 2, 4): what MAVSDK sends; never ignore throttle.
 ATTITUDE_TARGET_MASK = 7
+# An autopilot's ATTITUDE_QUATERNION is unit length up to float rounding; further off is corruption.
+ATTITUDE_NORM_TOL = 0.01
 
 _NAN21 = (math.nan,) + (0.0,) * 20  # covariance with NaN first element = "unknown"
 _INT_PARAM_TYPES = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
@@ -139,6 +141,8 @@ class MavLink:
         self.last_ack: dict[int, CommandResult] = {}
         self.mode_listeners: list[ModeListener] = []
         self.timesync_answered = 0
+        # Decoded messages not taken as state, by reason (other sender, non-finite numbers, ...).
+        self.rejected: Counter[str] = Counter()
         self._ack_waiters: dict[int, list[asyncio.Future[CommandResult]]] = {}
         self._param_waiters: dict[str, list[asyncio.Future[float]]] = {}
         self._hb_task: asyncio.Task[None] | None = None
@@ -213,22 +217,48 @@ class MavLink:
     # -- receive ---------------------------------------------------------------------------------
     def _from_target(self, m: Any) -> bool:
         ts = self.cfg.target_system
-        return ts == 0 or m.get_srcSystem() == ts
+        if ts == 0 or m.get_srcSystem() == ts:
+            return True
+        self.rejected["other_system"] += 1
+        return False
+
+    def _from_autopilot(self, m: Any) -> bool:
+        """The target system's autopilot component (1), as for its HEARTBEAT."""
+        if not self._from_target(m):
+            return False
+        if m.get_srcComponent() != 1:
+            self.rejected["other_component"] += 1
+            return False
+        return True
+
+    def _on_attitude(self, m: Any, t: float) -> None:
+        # A NaN, inf or non-unit attitude is never stored: the runtime would take it as a fresh
+        # measured attitude (thrust projection, tilt check) until attitude_fresh_s has passed.
+        w, x, y, z = m.q1, m.q2, m.q3, m.q4
+        rates = (m.rollspeed, m.pitchspeed, m.yawspeed)
+        if not all(math.isfinite(c) for c in (w, x, y, z, *rates)):
+            self.rejected["attitude_nonfinite"] += 1
+            return
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        if not abs(n - 1.0) <= ATTITUDE_NORM_TOL:
+            self.rejected["attitude_norm"] += 1
+            return
+        self.attitude = AttitudeSample(t, m.time_boot_ms, (w / n, x / n, y / n, z / n), rates)
 
     def _handle(self, m: Any, t: float) -> None:
         mtype = m.get_type()
         if mtype == "HEARTBEAT":
             self._on_heartbeat(m, t)
         elif mtype == "ATTITUDE_QUATERNION":
-            if self._from_target(m):
-                q = (m.q1, m.q2, m.q3, m.q4)
-                rates = (m.rollspeed, m.pitchspeed, m.yawspeed)
-                self.attitude = AttitudeSample(t, m.time_boot_ms, q, rates)
+            if self._from_autopilot(m):
+                self._on_attitude(m, t)
         elif mtype == "LOCAL_POSITION_NED":
-            if self._from_target(m):
-                self.position = LocalPosition(
-                    t, m.time_boot_ms, (m.x, m.y, m.z), (m.vx, m.vy, m.vz)
-                )
+            if self._from_autopilot(m):
+                p, v = (m.x, m.y, m.z), (m.vx, m.vy, m.vz)
+                if all(math.isfinite(c) for c in (*p, *v)):
+                    self.position = LocalPosition(t, m.time_boot_ms, p, v)
+                else:
+                    self.rejected["position_nonfinite"] += 1
         elif mtype == "COMMAND_ACK":
             if self._from_target(m):
                 self._on_ack(m, t)
@@ -244,7 +274,7 @@ class MavLink:
             level = logging.WARNING if m.severity <= 4 else logging.INFO
             log.log(level, "autopilot: %s", text)
         elif mtype == "EXTENDED_SYS_STATE":
-            if self._from_target(m):
+            if self._from_autopilot(m):
                 self.landed_state = m.landed_state
         elif mtype == "PARAM_VALUE":
             if self._from_target(m):
@@ -252,9 +282,10 @@ class MavLink:
 
     def _on_heartbeat(self, m: Any, t: float) -> None:
         # Only the autopilot itself (component 1) of the target system: cameras, GCS, ... ignored.
-        if not self._from_target(m) or m.get_srcComponent() != 1:
+        if not self._from_autopilot(m):
             return
         if m.type == MAV_TYPE_ONBOARD_CONTROLLER or m.autopilot == MAV_AUTOPILOT_INVALID:
+            self.rejected["heartbeat_not_autopilot"] += 1
             return
         st = self.status
         ap = modes.autopilot_from_id(m.autopilot)
@@ -294,6 +325,10 @@ class MavLink:
             # PX4 sends integer parameters bytewise in the float field; ArduPilot casts them.
             raw = struct.pack("<f", m.param_value)
             value = float(struct.unpack(fmt, raw[: struct.calcsize(fmt)])[0])
+        if not math.isfinite(value):
+            # Not a usable value (int(NaN) would raise in whoever reads it): as if unanswered.
+            self.rejected["param_nonfinite"] += 1
+            return
         self.params[name] = value
         for f in self._param_waiters.pop(name, []):
             if not f.done():
@@ -511,6 +546,8 @@ class MavLink:
                 "armed": self.status.armed,
                 "autopilot": self.status.autopilot,
                 "timesync_answered": self.timesync_answered,
+                "rejected": dict(self.rejected),
+                "rejected_total": sum(self.rejected.values()),
                 "statustexts": len(self.statustexts),
             }
         )
