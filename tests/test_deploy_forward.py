@@ -38,6 +38,11 @@ def _run(tmp: Path, autopilot: str, sets: list[str]) -> tuple[FakeAutopilot, str
         args += ["--set", s]
     proc = start_app(tmp, config, args)
     try:
+        # Start-up time varies with the machine's load: count from the companion's first
+        # HEARTBEAT (its link is up), then a fixed window.
+        t_end = time.monotonic() + 15.0
+        while time.monotonic() < t_end and proc.poll() is None and not ap.messages("HEARTBEAT"):
+            time.sleep(0.02)
         time.sleep(RUN_S)
     finally:
         rc, out, err = stop_app(proc)
@@ -48,7 +53,7 @@ def _run(tmp: Path, autopilot: str, sets: list[str]) -> tuple[FakeAutopilot, str
 
 
 def _rate(ts: list[float]) -> float:
-    ts = ts[5:]  # after start-up
+    ts = ts[5:]  # after the estimator's warm-up
     return (len(ts) - 1) / (ts[-1] - ts[0])
 
 

@@ -11,7 +11,15 @@ import time
 from pathlib import Path
 
 import pytest
-from test_deploy_helpers import PX4_CONFIG, ROOT, SwingingQslm, free_udp_port, start_app, stop_app
+from test_deploy_helpers import (
+    PX4_CONFIG,
+    ROOT,
+    NotifyListener,
+    SwingingQslm,
+    free_udp_port,
+    start_app,
+    stop_app,
+)
 
 from companion.commands.replay import replay
 from companion.config import load_config
@@ -29,12 +37,17 @@ def flight_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     args = ["--dry-run", "--mocap-listen", f"127.0.0.1:{port}", "--log", "f.csv"]
     for s in FLOWN_SETS:
         args += ["--set", s]
-    proc = start_app(tmp, PX4_CONFIG, args)
+    listener = NotifyListener(tmp / "notify.sock")
+    proc = start_app(tmp, PX4_CONFIG, args, env={"NOTIFY_SOCKET": str(listener.path)})
     try:
-        time.sleep(5.0)
+        # From READY (loop running, independent of the machine's start-up time): 1 s pre-stream,
+        # then about 3.5 s engaged.
+        assert listener.wait_for("READY=1", 15.0) is not None
+        time.sleep(4.5)
     finally:
         rc, out, err = stop_app(proc)
         tx.stop()
+        listener.close()
     assert rc == 0, err[-3000:]
     return tmp / "f.csv"
 
