@@ -26,6 +26,11 @@ from companion.types import SlungState, Vec3
 MAX_GAP_S = 0.25
 # Samples after a (re)start before the velocity estimate is trusted.
 WARMUP_SAMPLES = 3
+# The sender's clock and the receive clock disagreeing by more than this = a clock jump.
+CLOCK_JUMP_S = 0.5
+# Consecutive frames whose sender clock is behind what was already fused, each newer than the one
+# before, taken as a restarted sender (re-anchor) rather than late or replayed frames.
+RESTART_FRAMES = 10
 
 
 class PoseLike(Protocol):
@@ -51,6 +56,11 @@ class KinematicFilter3:
         self.x: Vec3 = (0.0, 0.0, 0.0)
         self.v: Vec3 = (0.0, 0.0, 0.0)
         self.t: float | None = None
+        self.n = 0
+
+    def clear(self) -> None:
+        """Forget everything: the next sample restarts the filter (and its warm-up)."""
+        self.t = None
         self.n = 0
 
     def reset(self, t: float, z: Vec3) -> None:
@@ -150,25 +160,70 @@ class Estimator:
         self._last_t_sender: float | None = None
         self._last_t_recv: float | None = None
         self._clock_offset: float | None = None
+        self._t_fused: float | None = None  # sample time of the newest frame used
+        self._behind: list[float] = []  # sender times of the current run of frames behind it
         self.last: Estimate | None = None
+        self.stale_frames = 0  # frames older (by the sender's clock) than one already used
+        self.clock_jumps = 0  # re-anchors after the first frame: filters restarted
 
-    def _sample_time(self, frame: FrameLike) -> float:
-        """Time of the frame for the filters, on the local clock.
+    def _clear_filters(self) -> None:
+        self._load.clear()
+        self._quad.clear()
+        self._rel.clear()
+
+    def _sample_time(self, frame: FrameLike) -> float | None:
+        """Time of the frame for the filters, on the local clock; None = stale, do not use.
 
         The sender's timestamp (exposure time) is free of network jitter, so it drives the filters'
         dt; it is mapped onto the receive clock by the offset seen on the first frame. Frames
-        without a sender clock (or with one that jumps) fall back to the receive time.
+        without a sender clock fall back to the receive time.
+
+        A frame whose sender time is not after the newest frame already used is stale (late,
+        duplicated or replayed: the receiver follows a run of older sequence numbers, which a
+        replayed burst also is) and is not used. Only a run of RESTART_FRAMES such frames, each
+        newer than the one before, is a restarted sender. A clock jump (the sender clock off the
+        receive clock by more than CLOCK_JUMP_S: restart, pause) re-anchors the clock and restarts
+        the filters, so nothing is differentiated across it and the estimate warms up again.
         """
         ts = frame.t_sender
         if ts is None or not math.isfinite(ts):
             return frame.t_recv
-        if self._clock_offset is None or abs(ts + self._clock_offset - frame.t_recv) > 0.5:
-            # First frame, or the sender restarted / the clocks drifted apart: re-anchor.
+        if self._clock_offset is None:
             self._clock_offset = frame.t_recv - ts
-        return ts + self._clock_offset
+            return ts + self._clock_offset
+        t = ts + self._clock_offset
+        if self._t_fused is not None and t <= self._t_fused:
+            run = self._behind
+            if run and ts <= run[-1]:
+                run.clear()
+            run.append(ts)
+            if len(run) < RESTART_FRAMES:
+                self.stale_frames += 1
+                return None
+            run.clear()
+            self._reanchor(frame.t_recv - ts)
+            return frame.t_recv
+        self._behind.clear()
+        if abs(t - frame.t_recv) > CLOCK_JUMP_S:
+            self._reanchor(frame.t_recv - ts)
+            return frame.t_recv
+        return t
+
+    def _reanchor(self, offset: float) -> None:
+        self._clock_offset = offset
+        self.clock_jumps += 1
+        self._clear_filters()
 
     def update(self, frame: FrameLike, thrust_dir: Vec3 | None = None) -> Estimate:
-        t = self._sample_time(frame)
+        """The estimate after ``frame``; a stale frame leaves the previous estimate in place (its
+        receive time keeps ageing, so the supervisor holds and times out as without frames)."""
+        t_s = self._sample_time(frame)
+        if t_s is None and self.last is not None:
+            if self.last.state is not None:
+                self.last.state.thrust_dir = thrust_dir
+            return self.last
+        t = frame.t_recv if t_s is None else t_s
+        self._t_fused = t if self._t_fused is None else max(self._t_fused, t)
         veh, load = frame.vehicle, frame.load
         vehicle_ok = veh is not None and bool(veh.valid) and _finite3(veh.p)
         load_ok = load is not None and bool(load.valid) and _finite3(load.p)
