@@ -566,6 +566,8 @@ class Runtime:
             "aborts": self.sm.aborts,
             "holds": self.supervisor.counts["hold"],
             "skipped_ticks": self.skipped_ticks,
+            "estimator_stale_frames": self.estimator.stale_frames,
+            "estimator_clock_jumps": self.estimator.clock_jumps,
             "rate_hz": self.cfg.runtime.rate_hz,
             "transitions": [
                 {
@@ -597,5 +599,6 @@ class Runtime:
             ls = self.link.stats()
             extra["mavlink_sent"] = ls.get("sent", {})
             extra["mavlink_bad_packets"] = ls.get("bad_packets", 0)
+            extra["mavlink_rejected"] = ls.get("rejected", {})
         assert self.flightlog is not None
         return self.flightlog.summary(**extra)
