@@ -369,10 +369,12 @@ def test_hostile_mocap_and_mavlink_while_engaged(tmp_path: Path) -> None:
     # The estimator counted what it refused to go back in time on.
     est = rt.estimator
     assert est.stale_frames + est.clock_jumps > 0
+    assert s["estimator_stale_frames"] == est.stale_frames
 
     # MAVLink counters: the garbage and the NaN attitudes all left a trace.
     ls = rt.link.stats() if rt.link is not None else s
     rej = ls["rejected"]
+    assert s["mavlink_rejected"] == rej
     assert rej.get("attitude_nonfinite", 0) + rej.get("attitude_norm", 0) > 10, rej
     assert rej.get("other_system", 0) > 10, rej
     assert ls["bad_packets"] > 10
