@@ -14,8 +14,11 @@ controller:
   # K_f 15 -> 10: the cable-direction command filter (28) and the omega_Ld_dot feed-forward amplify
   # target-force noise by ~K_f K_fgamma m_Q l / |F_t| (about 11x at 15/15); 10 cuts the sideways
   # thrust noise by a third at the cost of some cable-direction lag (case 2 RMSE 0.058 -> 0.070 m).
-  # K_q, K_omega, K_fgamma as the paper's (K_fgamma above ~30 fights the attitude lag).
-  gains: {k_p: 1.2, k_v: 3.0, k_q: 5.0, k_omega: 20.0, k_f: 10.0, k_fgamma: 15.0}
+  # K_q 5 -> 3, K_fgamma 15 -> 10: loop 3 (cable direction) is the one that goes unstable when the
+  # vehicle gets more thrust than commanded (plant.thrust_scale 1.3: the paper's gains oscillate at
+  # 1.4 m, with K_p/K_v raised it flies away); slowing it halves the Monte Carlo failures (38 -> 18
+  # of 200) for +0.008 m on case 2. K_q = 3 still meets the proof's K_q > 2. K_omega as the paper's.
+  gains: {k_p: 1.2, k_v: 3.0, k_q: 3.0, k_omega: 20.0, k_f: 10.0, k_fgamma: 10.0}
   # The omega-DO (38) keeps the paper's super-twisting form: omega is not noisy in case 3 and it
   # sees the applied force. The v-DO (25) is replaced by the prefilter's disturbance state below
   # (disturbance_feed), which is a linear estimator of the same Delta_F/m_A0 that does not
