@@ -494,8 +494,11 @@ class Runtime:
         ev = self._frame_event
         assert ev is not None
         idle = max(self.period, 0.5 * self.cfg.supervisor.mocap_hold_s)
-        min_gap = 1.0 / 500.0  # never faster than the highest configured rate
-        last = -math.inf
+        # Never faster than the highest configured rate on average, but a frame is not delayed
+        # for jitter: a cycle may come up to one period before its slot (virtual scheduling).
+        # A fixed minimum gap delayed about half the frames of a 500 Hz stream by up to a period.
+        min_gap = 1.0 / 500.0
+        slot = -math.inf  # earliest time of the next cycle at exactly the maximum rate
         while not self.sm.terminal:
             try:
                 await asyncio.wait_for(ev.wait(), idle)
@@ -503,10 +506,11 @@ class Runtime:
                 pass
             ev.clear()
             now = self.clock()
-            if now - last < min_gap:
-                await asyncio.sleep(min_gap - (now - last))
+            early = slot - min_gap - now
+            if early > 0:
+                await asyncio.sleep(early)
                 now = self.clock()
-            last = now
+            slot = max(slot, now) + min_gap
             self.cycle(now)
 
     async def _duration_guard(self, seconds: float) -> None:
