@@ -7,7 +7,10 @@
 2. Wall time of a 15 s case-2 simulation (1 kHz truth, 100 Hz control) with each controller,
    against the same simulation driven by a trivial PD controller (the plant's own cost).
 
-    python tools/bench.py [--calls N] [--json]
+3. ``--latency`` (alone): mocap datagram -> SET_ATTITUDE_TARGET latency of ``companion run`` at
+   100 and 500 Hz beside MAVSDK's ``offboard.set_attitude``, same run (tools/bench_latency.py).
+
+    python tools/bench.py [--calls N] [--json] [--latency]
 """
 
 from __future__ import annotations
@@ -90,7 +93,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--calls", type=int, default=12000)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--latency", action="store_true", help="mocap -> set point latency (tools/bench_latency.py)")
     args = ap.parse_args()
+    if args.latency:
+        return latency_section(args.json)
     from naive_numpy import PD, NumpyProposed
 
     base = load_config(ROOT / "configs/paper_sim.yaml", ["limits.saturate=false"]).config
@@ -145,6 +151,19 @@ def main() -> int:
         print(f"  {k:22s} {v['wall_s']:6.3f} s  ({v['ratio_vs_pd_baseline']:.2f}x the PD baseline)")
     print(f"  {'naive numpy proposed':22s} {npw:6.3f} s  (proposed is {report['sim_15s']['proposed']['speedup_vs_naive_numpy']:.2f}x faster)")
     _ = statistics  # keep the import for --json consumers computing their own stats
+    return 0
+
+
+def latency_section(as_json: bool) -> int:
+    """End-to-end mocap datagram -> SET_ATTITUDE_TARGET latency at 100 and 500 Hz beside MAVSDK's
+    offboard.set_attitude, measured in the same run (tools/bench_latency.py)."""
+    import bench_latency
+
+    rep = bench_latency.run_all(5.0, [100.0, 500.0], mavsdk=True)
+    if as_json:
+        print(json.dumps(rep, indent=1))
+    else:
+        bench_latency.print_report(rep)
     return 0
 
 
