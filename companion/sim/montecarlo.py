@@ -10,12 +10,14 @@ cable went slack.
 Parallel over processes with ``concurrent.futures`` and the ``spawn`` start method (safe on every
 platform, no fork of a threaded parent); the work item is a plain dict so pickling is cheap.
 
-Why not a vectorised (numpy, all runs at once) simulation: one run of 15 s costs ~0.35 s of plain
-float arithmetic (1500 controller steps, 15000 RK4 truth sub-steps). A numpy op costs ~1-2 us
-whatever the batch size up to ~1000, and the truth derivative alone is ~150 ops, so one batched
-15 s run costs ~4 x 150 x 15000 x 1.5 us ~ 13 s: it pays only above ~40 runs per process and needs
-a second implementation of the plant and the controller to keep in step with the scalar one. At
-the 200 runs of the README on 2 cores the scalar runs take ~35 s; not worth the duplication.
+Would a vectorised (numpy, all runs at once) simulation pay? Measured: one scalar 15 s run costs
+~0.35 s (1500 controller steps, 15000 RK4 truth sub-steps in plain floats); 200 runs take ~39-55 s
+on 2 workers. A numpy element-wise op on a batch of 200 costs ~0.35-0.45 us (measured), and the truth
+derivative is ~130 such ops, so a batched 15 s run of 200 samples would cost roughly
+4 x 130 x 15000 x 0.4 us ~ 3 s: an estimated ~10x at 200 runs (break-even near 10 runs per process).
+It is not built: it needs a second implementation of the plant (with the per-run taut/slack switch
+as masks) and of the controller, kept step-wise equal to the scalar one (as tools/bench.py checks
+for its numpy baseline). Worth it if Monte Carlo sizes grow past a few hundred runs.
 """
 
 from __future__ import annotations
