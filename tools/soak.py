@@ -158,6 +158,7 @@ def run_soak(
     sample_s: float,
     workdir: Path,
     out=print,  # noqa: ANN001
+    settle_s: float = 60.0,
 ) -> SoakResult:
     mav_port, mocap_port = free_udp_port(), free_udp_port()
     cfg, sets = _config_and_sets(minutes, rate)
@@ -244,12 +245,14 @@ def run_soak(
     # Only whole bins of the flight (the last one is partial).
     bins = sorted(tail.late_bins)
     res.late_per_bin = [(b * sample_s, tail.late_bins[b]) for b in bins[:-1]]
-    res.verdict = verdict(res, tail)
+    res.verdict = verdict(res, tail, settle_s=settle_s)
     return res
 
 
-def verdict(res: SoakResult, tail: LogTail, max_slope: float = 1.0) -> dict[str, Any]:
-    after = [s for s in res.samples if s.t >= 60.0]
+def verdict(
+    res: SoakResult, tail: LogTail, max_slope: float = 1.0, settle_s: float = 60.0
+) -> dict[str, Any]:
+    after = [s for s in res.samples if s.t >= settle_s]
     v: dict[str, Any] = {}
     for name in ("vehicle", "runtime"):
         pts = [(s.t / 60.0, getattr(s, f"rss_{name}")) for s in after]
