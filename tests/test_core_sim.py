@@ -123,3 +123,17 @@ def test_sim_cli_json_and_plot(tmp_path):
     assert d["duration_s"] == pytest.approx(6.0)
     assert len(list(tmp_path.glob("*.png"))) == 5
     assert (tmp_path / "run.csv").read_text().count("\n") == 601
+
+
+def test_scenario_file_plant_overlay_and_set_precedence(tmp_path):
+    f = tmp_path / "windy.yaml"
+    f.write_text(
+        "name: windy\nduration: 1.0\nreference: {kind: hover, point: [0, 0, -1]}\n"
+        "initial: {p_L: [0, 0, -1]}\nplant: {load_mass: 0.07, gust: {step_time: 0.5}}\n"
+    )
+    base = load_config(ROOT / "configs/paper_sim.yaml").config
+    cfg = with_scenario(base, str(f))
+    assert cfg.plant.load_mass == 0.07 and cfg.plant.gust.step_time == 0.5
+    assert cfg.plant.quad_mass == base.plant.quad_mass  # merged key by key, not replaced
+    cfg = with_scenario(base, str(f), ["plant.load_mass=0.06"])
+    assert cfg.plant.load_mass == 0.06

@@ -58,8 +58,7 @@ def test_model_error_corner_under_02() -> None:
 
 
 def test_slack_gust_is_reported() -> None:
-    sets = ["plant.gust.step_force=[0,0,6]", "plant.gust.step_time=6", "plant.gust.ramp_time=0.05"]
-    m = _run("robust", "slack-gust", sets)
+    m = _run("robust", "slack-gust", [])  # the downburst is the scenario file's plant overlay
     assert m["slack"] and m["min_tension_n"] <= 0.0
     assert any("slack" in n for n in m["notes"])
     assert not m["diverged"]

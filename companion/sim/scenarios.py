@@ -1,6 +1,9 @@
 """Scenario files (``configs/scenarios/NAME.yaml``): the paper's cases 1-3 and user-defined ones.
 
-A scenario file holds the ``scenario`` section (reference, initial condition, noise, duration).
+A scenario file holds the ``scenario`` section (reference, initial condition, noise, duration)
+and may carry ``plant:`` and ``limits:`` overlays for the world it describes (gusts, a downburst,
+tight actuator limits): they are merged key by key into the config's sections, and ``--set``
+still wins over both.
 """
 
 from __future__ import annotations
@@ -11,6 +14,19 @@ from companion.config import PACKAGE_CONFIGS, Config, ConfigError, _read_yaml, v
 
 SCENARIO_DIR = PACKAGE_CONFIGS / "scenarios"
 PAPER_CASES = ("hover", "circle", "circle-noise")
+
+
+OVERLAYS = ("plant", "limits")
+
+
+def _merge(base: dict, over: object, where: str) -> None:
+    if not isinstance(over, dict):
+        raise ConfigError(f"{where}: expected a mapping")
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(base.get(k), dict):
+            _merge(base[k], v, f"{where}.{k}")
+        else:
+            base[k] = v
 
 
 def scenario_path(name: str) -> Path:
@@ -32,6 +48,11 @@ def with_scenario(cfg: Config, name: str, overrides: list[str] | None = None) ->
     path = scenario_path(name)
     data, lines = _read_yaml(path)
     full = cfg.model_dump()
+    for section in OVERLAYS:
+        if section in data:
+            _merge(full[section], data.pop(section), f"{path}: {section}")
     full["scenario"] = data
-    full = apply_overrides(full, [o for o in (overrides or []) if o.startswith("scenario.")])
+    full = apply_overrides(
+        full, [o for o in (overrides or []) if o.split(".", 1)[0] in ("scenario", *OVERLAYS)]
+    )
     return validate(full, path, {f"scenario.{k}": v for k, v in lines.items()})

@@ -1,7 +1,5 @@
-# Slack cable (issue 6, item 3): hover, then a downburst on the quadrotor. A scenario file holds only
-# the scenario section, so the gust (a plant setting) is given on the command line:
-#   companion sim --config robust --scenario slack-gust --json \
-#     --set plant.gust.step_force=[0,0,6] --set plant.gust.step_time=6 --set plant.gust.ramp_time=0.05
+# Slack cable (issue 6, item 3): hover, then a downburst on the quadrotor (the plant overlay below):
+#   companion sim --config robust --scenario slack-gust --json
 # A 6 N downward push on the 0.21 kg quadrotor, ramped in 50 ms, exceeds the ~2.5 N hover thrust before
 # the loops can react: the quadrotor accelerates down faster than the load, the cable tension
 # (T_L ~ (T - Delta_q.q)/m_Q + l|omega|^2) goes negative and the plant (plant.slack_model) flies the
@@ -12,3 +10,5 @@ duration: 12.0
 steady_after: 9.0
 reference: {kind: hover, point: [0.0, 0.0, -2.0]}
 initial: {p_L: null}
+plant:
+  gust: {step_force: [0.0, 0.0, 6.0], step_time: 6.0, ramp_time: 0.05}
