@@ -47,7 +47,9 @@ def recorded_states(cfg, n: int) -> list[tuple[SlungState, object]]:  # noqa: AN
         t = (k % 1500) * 0.01
         if k % 1500 == 0:
             plant.reset(ref.sample(0.0).p)
-        s = SlungState(t, plant.p_L, plant.v_L, plant.q, plant.omega, plant.p_Q, plant.v_Q, plant.thrust_dir)
+        s = SlungState(
+            t, plant.p_L, plant.v_L, plant.q, plant.omega, plant.p_Q, plant.v_Q, plant.thrust_dir
+        )
         r = ref.sample(t)
         if k % 1500 == 0:
             ctrl.reset(s, r)
@@ -74,7 +76,11 @@ def time_calls(ctrl, samples, reps: int = 1) -> list[float]:  # noqa: ANN001
 
 def stats(ts: list[float]) -> dict[str, float]:
     a = np.asarray(ts)
-    return {"median_us": float(np.median(a)), "p99_us": float(np.percentile(a, 99)), "calls": int(a.size)}
+    return {
+        "median_us": float(np.median(a)),
+        "p99_us": float(np.percentile(a, 99)),
+        "calls": int(a.size),
+    }
 
 
 def sim_wall(cfg, ctrl_factory, repeats: int = 3) -> float:  # noqa: ANN001
@@ -93,7 +99,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--calls", type=int, default=12000)
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--latency", action="store_true", help="mocap -> set point latency (tools/bench_latency.py)")
+    ap.add_argument(
+        "--latency", action="store_true", help="mocap -> set point latency (tools/bench_latency.py)"
+    )
     args = ap.parse_args()
     if args.latency:
         return latency_section(args.json)
@@ -119,8 +127,13 @@ def main() -> int:
 
     naive = stats(time_calls(NumpyProposed(cfg), samples))
     report["controller_step"]["naive_numpy_proposed"] = naive
-    for name in ("proposed", "no-do", "quad"):
-        c = make_controller(with_scenario(load_config(ROOT / "configs/paper_sim.yaml", [f"controller.type={name}"]).config, "circle"))
+    variants = {
+        n: ("configs/paper_sim.yaml", [f"controller.type={n}"])
+        for n in ("proposed", "no-do", "quad")
+    }
+    variants["robust profile"] = ("configs/robust.yaml", [])
+    for name, (path, sets) in variants.items():
+        c = make_controller(with_scenario(load_config(ROOT / path, sets).config, "circle"))
         st = stats(time_calls(c, samples))
         st["speedup_vs_naive_median"] = naive["median_us"] / st["median_us"]
         report["controller_step"][name] = st
@@ -129,12 +142,17 @@ def main() -> int:
     pd_wall = sim_wall(full, lambda c: PD(c))
     report["sim_15s"]["pd_baseline_s"] = pd_wall
     for name in ("proposed", "no-do", "quad"):
-        c = with_scenario(load_config(ROOT / "configs/paper_sim.yaml", [f"controller.type={name}"]).config, "circle")
+        c = with_scenario(
+            load_config(ROOT / "configs/paper_sim.yaml", [f"controller.type={name}"]).config,
+            "circle",
+        )
         w = sim_wall(c, make_controller)
         report["sim_15s"][name] = {"wall_s": w, "ratio_vs_pd_baseline": w / pd_wall}
     npw = sim_wall(full, lambda c: _NumpyAdapter(c))
     report["sim_15s"]["naive_numpy_proposed_s"] = npw
-    report["sim_15s"]["proposed"]["speedup_vs_naive_numpy"] = npw / report["sim_15s"]["proposed"]["wall_s"]
+    report["sim_15s"]["proposed"]["speedup_vs_naive_numpy"] = (
+        npw / report["sim_15s"]["proposed"]["wall_s"]
+    )
 
     if args.json:
         print(json.dumps(report, indent=1))
@@ -142,14 +160,20 @@ def main() -> int:
     print(f"numpy vs float implementation, max |F difference| per step over 15 s: {worst:.2e} N")
     print(f"controller step ({args.calls} calls each), median / p99 us:")
     for k, v in report["controller_step"].items():
-        extra = f"  ({v['speedup_vs_naive_median']:.1f}x faster than naive numpy)" if "speedup_vs_naive_median" in v else ""
+        extra = (
+            f"  ({v['speedup_vs_naive_median']:.1f}x faster than naive numpy)"
+            if "speedup_vs_naive_median" in v
+            else ""
+        )
         print(f"  {k:22s} {v['median_us']:7.2f} / {v['p99_us']:7.2f}{extra}")
     print("15 s case-2 simulation (1 kHz truth, 100 Hz control), best of 3:")
     print(f"  {'pd baseline':22s} {pd_wall:6.3f} s")
     for k in ("proposed", "no-do", "quad"):
         v = report["sim_15s"][k]
         print(f"  {k:22s} {v['wall_s']:6.3f} s  ({v['ratio_vs_pd_baseline']:.2f}x the PD baseline)")
-    print(f"  {'naive numpy proposed':22s} {npw:6.3f} s  (proposed is {report['sim_15s']['proposed']['speedup_vs_naive_numpy']:.2f}x faster)")
+    print(
+        f"  {'naive numpy proposed':22s} {npw:6.3f} s  (proposed is {report['sim_15s']['proposed']['speedup_vs_naive_numpy']:.2f}x faster)"
+    )
     _ = statistics  # keep the import for --json consumers computing their own stats
     return 0
 

@@ -22,8 +22,20 @@ def _rot(v: np.ndarray, w: np.ndarray, h: float) -> np.ndarray:
 class NumpyProposed:
     def __init__(self, cfg: Config) -> None:
         v, g, o = cfg.vehicle, cfg.controller.gains, cfg.controller.observer
-        self.mQ, self.l, self.g, self.m = v.quad_mass, v.cable_length, v.gravity, v.quad_mass + v.load_mass
-        self.kp, self.kv, self.kq, self.kw, self.kf, self.kfg = g.k_p, g.k_v, g.k_q, g.k_omega, g.k_f, g.k_fgamma
+        self.mQ, self.l, self.g, self.m = (
+            v.quad_mass,
+            v.cable_length,
+            v.gravity,
+            v.quad_mass + v.load_mass,
+        )
+        self.kp, self.kv, self.kq, self.kw, self.kf, self.kfg = (
+            g.k_p,
+            g.k_v,
+            g.k_q,
+            g.k_omega,
+            g.k_f,
+            g.k_fgamma,
+        )
         self.k1, self.k2, self.eps = o.k_d1, o.k_d2, cfg.controller.epsilon_t
         self.cF, self.cM = o.max_force, o.max_moment
 
@@ -66,8 +78,12 @@ class NumpyProposed:
         td = np.array(s.thrust_dir) if s.thrust_dir is not None else F / T
         Fo = T * td
         rad = (q @ Fo - self.mQ * self.l * (w @ w)) / self.m
-        self.vh, self.dF = self._st(np.array(s.v_L), self.vh, self.dF, rad * q + self.g * E3, h, self.cF / self.m)
-        self.wh, self.dM = self._st(w, self.wh, self.dM, -np.cross(q, Fo) / (self.mQ * self.l), h, self.cM)
+        self.vh, self.dF = self._st(
+            np.array(s.v_L), self.vh, self.dF, rad * q + self.g * E3, h, self.cF / self.m
+        )
+        self.wh, self.dM = self._st(
+            w, self.wh, self.dM, -np.cross(q, Fo) / (self.mQ * self.l), h, self.cM
+        )
         self.qd = _rot(self.qd, wd, h)
         self.wLd = self.wLd + h * dwLd
         return F
@@ -89,7 +105,9 @@ class PD:
         from companion.geometry import force_to_attitude
         from companion.types import ControlCommand
 
-        F = tuple(self.m * (-1.0 * (s.p_L[i] - r.p[i]) - 1.5 * (s.v_L[i] - r.v[i])) for i in range(3))
+        F = tuple(
+            self.m * (-1.0 * (s.p_L[i] - r.p[i]) - 1.5 * (s.v_L[i] - r.v[i])) for i in range(3)
+        )
         F = (F[0], F[1], F[2] - self.m * self.g)
         att, T = force_to_attitude(F, 0.0)
         return ControlCommand(F=F, thrust=T, attitude=att)

@@ -33,8 +33,11 @@ PAPER = {
     ("circle", "no-do"): (0.132, 3.7, 16.4),
     ("circle", "quad"): (0.216, 4.8, 18.2),
 }
-CASES = (("hover", "Case 1: hover"), ("circle", "Case 2: climbing circle"),
-         ("circle-noise", "Case 3: circle with noise"))
+CASES = (
+    ("hover", "Case 1: hover"),
+    ("circle", "Case 2: climbing circle"),
+    ("circle-noise", "Case 3: circle with noise"),
+)
 CTRLS = (("proposed", "Proposed"), ("no-do", "w/o DO"), ("quad", "Quad"))
 MODEL_ERROR = (
     ("load +30 %", ["plant.load_mass=0.065"]),
@@ -84,10 +87,18 @@ def main() -> int:
         cols = [c for c, _ in CTRLS] + (["robust"] if robust else [])
         names = dict(CTRLS) | {"robust": "Robust (ours)"}
         lines.append(f"\n### {title}\n")
-        lines.append("| Metric | " + " | ".join(f"{names[c]} ours / paper" if (scen, c) in PAPER else names[c] for c in cols) + " |")
+        lines.append(
+            "| Metric | "
+            + " | ".join(
+                f"{names[c]} ours / paper" if (scen, c) in PAPER else names[c] for c in cols
+            )
+            + " |"
+        )
         lines.append("|---" * (len(cols) + 1) + "|")
 
-        def row(label: str, key: str, idx: int | None, nd: int = 3) -> str:
+        def row(
+            label: str, key: str, idx: int | None, nd: int = 3, res=res, cols=cols, scen=scen
+        ) -> str:  # noqa: ANN001
             cells = []
             for c in cols:
                 v = fmt(res[c][key], nd)
