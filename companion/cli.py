@@ -39,9 +39,9 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
             mod = _load(name)
         except ModuleNotFoundError:
             continue
-        p = sub.add_parser(
-            name, help=getattr(mod, "HELP", None), description=getattr(mod, "HELP", None)
-        )
+        text = getattr(mod, "HELP", None)
+        help_ = text.replace("%", "%%") if text else None  # argparse %-formats help strings
+        p = sub.add_parser(name, help=help_, description=help_)
         mod.add_arguments(p)
         p.set_defaults(_main=mod.main)
     return parser
