@@ -28,7 +28,11 @@ def _load(name: str):  # noqa: ANN202 - returns a module
 
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="companion", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="companion",
+        description="Fly a quadrotor with a cable-slung load: mocap in, the composite backstepping "
+        "controller, MAVLink attitude set points out; with a simulated vehicle and tools.",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     wanted = next((a for a in argv if a in COMMANDS), None)
     for name in COMMANDS:
