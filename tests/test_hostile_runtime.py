@@ -224,6 +224,14 @@ def mavlink_garbage(port: int, stop: threading.Event, counts: dict[str, int]) ->
         sock.close()
 
 
+def engage_request_override() -> list[str]:
+    """``mission.engage=request`` where the config has that key (the companion asks for OFFBOARD
+    itself; there is no pilot on loopback), nothing on versions without it."""
+    from companion.config.runtime import MissionConfig
+
+    return ["mission.engage=request"] if "engage" in MissionConfig.model_fields else []
+
+
 def udp_rcvbuf_errors() -> int:
     """The kernel's count of UDP datagrams dropped for a full receive buffer (all sockets)."""
     lines = [ln.split() for ln in Path("/proc/net/snmp").read_text().splitlines()]
@@ -246,6 +254,7 @@ def test_hostile_mocap_and_mavlink_while_engaged(tmp_path: Path) -> None:
             "mission.prestream_s=1.0",
             "mission.duration=60",
             f"runtime.log_dir={tmp_path}",
+            *engage_request_override(),
         ],
     ).config
     tm, lim, sup_cfg = cfg.thrust_model, cfg.limits, cfg.supervisor

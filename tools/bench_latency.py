@@ -93,6 +93,14 @@ class _Out:
             pass
 
 
+def engage_request_override() -> list[str]:
+    """``mission.engage=request`` where the config has that key (the companion asks for OFFBOARD
+    itself; there is no pilot on loopback), nothing on versions without it."""
+    from companion.config.runtime import MissionConfig
+
+    return ["mission.engage=request"] if "engage" in MissionConfig.model_fields else []
+
+
 def measure_companion(rate: float, seconds: float, workdir: Path) -> dict[str, Any]:
     """One ``companion run`` at ``rate`` Hz of mocap frames; latencies per frame."""
     mav_port, mocap_port = free_udp_port(), free_udp_port()
@@ -105,6 +113,8 @@ def measure_companion(rate: float, seconds: float, workdir: Path) -> dict[str, A
         "--set", "mission.duration=120", "--set", "mission.prestream_s=1.0",
         "--set", "mavlink.heartbeat_timeout_s=1.0",
     ]  # fmt: skip
+    for extra in engage_request_override():
+        cmd += ["--set", extra]
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     ap_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     ap_sock.bind(("127.0.0.1", 0))

@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
 
 
 def free_udp_port() -> int:
@@ -136,6 +137,14 @@ class SoakResult:
     verdict: dict[str, Any] = field(default_factory=dict)
 
 
+def engage_request_override() -> list[str]:
+    """``mission.engage=request`` where the config has that key (the companion asks for OFFBOARD
+    itself; there is no pilot on loopback), nothing on versions without it."""
+    from companion.config.runtime import MissionConfig
+
+    return ["mission.engage=request"] if "engage" in MissionConfig.model_fields else []
+
+
 def _config_and_sets(minutes: float, rate: float) -> tuple[Path, list[str]]:
     demo_cfg = ROOT / "configs" / "demo.yaml"
     if demo_cfg.exists():
@@ -148,6 +157,7 @@ def _config_and_sets(minutes: float, rate: float) -> tuple[Path, list[str]]:
         # level circle: a climbing one would leave the geofence after a few minutes.
         f"mission.duration={minutes * 60.0 + 120.0:g}",
         "mission.reference.climb_rate=0.0",
+        *engage_request_override(),
     ]
     return cfg, sets
 
