@@ -76,6 +76,9 @@ supervisor:
   slack_hold_s: 0.2
 
 mission:
+  # pilot: stream and wait for the pilot to select the mode on the transmitter (never take control
+  # on our own: a boot or a service restart mid-flight cannot engage). request: ask for it.
+  engage: pilot
   prestream_s: 1.2          # PX4 needs > 1 s of set points before OFFBOARD
   blend_s: 3.0              # from where the load is at engagement into the trajectory
   duration: 30.0            # s in OFFBOARD, then hand back

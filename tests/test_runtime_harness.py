@@ -325,6 +325,8 @@ def run_companion(
         "mavlink.heartbeat_timeout_s=1.0",
         "--set",
         "mission.prestream_s=1.0",
+        "--set",
+        "mission.engage=request",  # these tests watch the app ask for the mode
     ]
     for s in sets or []:
         cmd += ["--set", s]

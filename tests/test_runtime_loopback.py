@@ -365,3 +365,30 @@ def test_mocap_trigger_one_cycle_per_frame_and_estimator_feed(peers, tmp_path: P
     o_rate, _ = _rate(odo, odo[0].t, odo[-1].t)
     assert o_rate == pytest.approx(PX4.forward.rate_hz, rel=0.15), o_rate
     assert odo[-1].msg.z == pytest.approx(-1.5, abs=1e-6)
+
+
+def test_pilot_engage_waits_for_the_pilots_switch(peers, tmp_path: Path) -> None:
+    """mission.engage: pilot (the shipped deployments): the app streams hover set points, never
+    sends DO_SET_MODE, and flies only once the pilot selects OFFBOARD."""
+    ap, tx, mav_port, mocap_port = peers["make"]("px4")
+    app = run_companion(
+        tmp_path,
+        PX4_CONFIG,
+        mavlink_port=mav_port,
+        mocap_port=mocap_port,
+        sets=["mission.engage=pilot", "runtime.rate_hz=50"],
+    )
+    assert _wait_for(lambda: len(ap.messages("SET_ATTITUDE_TARGET")) > 100, 8.0), app.proc.poll()
+    time.sleep(1.0)
+    assert not ap.commands(176), "the app asked for a mode on its own"
+    t_switch = ap.pilot_switch("offboard")
+    assert _wait_for(
+        lambda: any(r.t > t_switch + 0.5 for r in ap.messages("SET_ATTITUDE_TARGET")), 5.0
+    )
+    app.proc.send_signal(2)  # operator stop: hand back
+    code, summary, out, err = app.wait(10.0)
+    assert code == 0, err[-2000:]
+    assert any(t["to"] == "ENGAGED" and "pilot" in t["why"] for t in summary["transitions"]), (
+        summary
+    )
+    assert ap.commands(176)  # only now: the hand-back request

@@ -374,3 +374,24 @@ def test_flightlog_csv_and_summary(tmp_path) -> None:
     assert s["cycles"] == 100 and s["late_cycles"] == 1 and s["rmse_m"] == pytest.approx(0.1)
     assert s["latency_p50_ms"] == pytest.approx(0.2)
     assert "rmse 0.100 m" in summary_line(s)
+
+
+def test_statemachine_pilot_engage_never_requests_the_mode() -> None:
+    """mission.engage: pilot: pre-stream forever, engage only on the pilot's switch."""
+    sm = FlightStateMachine(cfg(mission__engage="pilot"))
+    sm.step(_inp(0.0))
+    sm.step(_inp(0.1))
+    assert sm.phase == Phase.PRESTREAM
+    t = 0.1
+    for _ in range(500):  # 5 s: far past prestream_s, still waiting, never asking
+        t += 0.01
+        a = sm.step(_inp(t))
+        assert a.stream == HOVER and a.request_mode is None
+    assert sm.phase == Phase.PRESTREAM
+    a = sm.step(_inp(t + 0.01, in_mode=True, mode="offboard"))
+    assert a.engage and a.stream == CONTROL and sm.phase == Phase.ENGAGED
+    # A pilot switch right after the app starts (before a full pre-stream) does not engage yet.
+    sm2 = FlightStateMachine(cfg(mission__engage="pilot"))
+    sm2.step(_inp(0.0))
+    sm2.step(_inp(0.1))
+    assert not sm2.step(_inp(0.2, in_mode=True, mode="offboard")).engage

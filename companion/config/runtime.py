@@ -79,6 +79,10 @@ class MissionConfig(Strict):
         kind="circle", center=(0.0, 0.0, -1.0), radius=1.0, omega=1.0, climb_rate=0.0
     )
     relative: bool = Field(True, description="reference is offset so it starts at the load")
+    # 'request': after the pre-stream the app asks for OFFBOARD/GUIDED itself. 'pilot': it keeps
+    # pre-streaming and engages only when the pilot selects that mode (the safe choice for a
+    # service that may be restarted mid-flight: it never takes control on its own).
+    engage: Literal["request", "pilot"] = "request"
 
 
 class ForwardConfig(Strict):

@@ -7,6 +7,7 @@
   and ``arm`` is off: the pilot arms and takes off).
 * PRESTREAM: hover set points (current attitude, hover thrust) for ``mission.prestream_s`` (>= 1 s)
   so PX4 sees an established offboard stream before the switch.
+  With ``mission.engage: pilot`` it stays here, streaming, until the pilot selects the mode.
 * REQUEST_MODE: one DO_SET_MODE to OFFBOARD (px4) / GUIDED (ardupilot), optionally one arm
   request; keep pre-streaming until the HEARTBEAT shows the mode.
 * ENGAGED: the controller flies (reset bumplessly on entry: ``Actions.engage``).
@@ -249,7 +250,13 @@ class FlightStateMachine:
                 why = inp.reason or "vehicle disarmed"
                 self._go(now, Phase.WAIT_MOCAP, f"not ready: {why}")
                 return Actions()
-            if inp.health == "ok" and now - self.t_phase >= self.cfg.mission.prestream_s:
+            streamed = now - self.t_phase >= self.cfg.mission.prestream_s
+            if self.cfg.mission.engage == "pilot" and not self.dry_run:
+                # Wait for the pilot's switch; the autopilot ignores these until then.
+                if in_mode and inp.armed and inp.health == "ok" and streamed:
+                    return self._engage(now, f"pilot selected {inp.mode}")
+                return Actions(stream=HOVER)
+            if inp.health == "ok" and streamed:
                 if self.dry_run:
                     return self._engage(now, "dry run: engaging without a mode switch")
                 self._go(now, Phase.REQUEST_MODE, f"pre-streamed {now - self.t_phase:.2f} s")
