@@ -62,7 +62,9 @@ class SimResult:
     notes: list[str] = field(default_factory=list)
 
 
-def simulate(cfg: Config, seed: int | None = None, controller: Controller | None = None) -> SimResult:
+def simulate(
+    cfg: Config, seed: int | None = None, controller: Controller | None = None
+) -> SimResult:
     """One closed-loop run of ``cfg.scenario``; ``controller`` overrides the configured one."""
     sc, plant_cfg = cfg.scenario, cfg.plant
     h = 1.0 / cfg.sim.control_rate
