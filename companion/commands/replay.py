@@ -12,10 +12,10 @@ The reference is rebuilt from the config's mission (blend from the logged engage
 at the logged mission time) when that reproduces the logged ``p_ref``; otherwise the logged
 ``p_ref``/``v_ref`` are used with a numerical derivative for the acceleration.
 
-Limits: the log has no measured attitude (unless it carries ``att_qw..att_qz`` columns), so the
-thrust direction is unknown to the replay; a flight flown with a fresh attitude and observers on
-(which then use the measured thrust axis) or ``project_thrust`` replays with small differences
-even with the flown config. Gain reloads during the flight are reported, not followed.
+The measured attitude of each cycle (``att_qw..att_qz``, empty when it was not fresh) gives the
+replay the thrust axis the observers and the thrust projection used; logs without those columns
+replay with small differences even with the flown config. Gain reloads during the flight are
+reported, not followed.
 """
 
 from __future__ import annotations
@@ -204,7 +204,7 @@ def replay(log_path: str, config: str, sets: list[str] | None = None) -> ReplayR
             q_att = (
                 tuple(float(c) for c in att[i]) if td is not None else None
             )  # measured attitude for the projected thrust
-            sp = conv.convert(cmd, q_att if cfg.controller.project_thrust else None)  # type: ignore[arg-type]
+            sp = conv.convert(cmd, q_att)  # type: ignore[arg-type]  # as the runtime: projected when fresh
             safe = sup.gate(sp)
             F_rep[i] = cmd.F
             if safe is not None:

@@ -44,6 +44,7 @@ COLUMNS: list[str] = [
     *_v("e_p"),
     *_v("e_v"),
     *_v("F"),
+    *[f"att_q{a}" for a in Q4],
     *[f"sp_q{a}" for a in Q4],
     "sp_thrust",
     "sp_thrust_n",
@@ -83,6 +84,7 @@ class CycleRecord:
     e_p: Vec3 | None = None
     e_v: Vec3 | None = None
     F: Vec3 | None = None
+    att_q: Quat | None = None  # measured attitude used this cycle (fresh ATTITUDE_QUATERNION)
     sp_q: Quat | None = None
     sp_thrust: float | None = None
     sp_thrust_n: float | None = None
@@ -131,6 +133,7 @@ def format_row(r: CycleRecord) -> str:
         *_vec(r.e_p, 3),
         *_vec(r.e_v, 3),
         *_vec(r.F, 3),
+        *_vec(r.att_q, 4),
         *_vec(r.sp_q, 4),
         _f(r.sp_thrust),
         _f(r.sp_thrust_n),

@@ -366,7 +366,8 @@ class Runtime:
             self._t_last_step = now
             try:
                 cmd = self.controller.step(st, ref, dt)
-                sp = self.converter.convert(cmd, att if cfg.controller.project_thrust else None)
+                # Thrust projected on the measured body axis whenever the attitude is fresh.
+                sp = self.converter.convert(cmd, att)
                 safe = sup.gate(sp)
                 if safe is None:
                     raise FloatingPointError(f"non-finite set point {sp}")
@@ -413,6 +414,7 @@ class Runtime:
             rec.p_L, rec.v_L, rec.q, rec.omega = st.p_L, st.v_L, st.q, st.omega
             rec.p_Q, rec.v_Q = st.p_Q, st.v_Q
         rec.tension = tension
+        rec.att_q = att
         if ref is not None:
             rec.p_ref, rec.v_ref = ref.p, ref.v
         if cmd is not None:
