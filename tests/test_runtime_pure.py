@@ -395,3 +395,20 @@ def test_statemachine_pilot_engage_never_requests_the_mode() -> None:
     sm2.step(_inp(0.0))
     sm2.step(_inp(0.1))
     assert not sm2.step(_inp(0.2, in_mode=True, mode="offboard")).engage
+
+
+def test_latency_histogram_is_fixed_memory_and_accurate() -> None:
+    from companion.runtime.flightlog import LatencyHistogram
+
+    h = LatencyHistogram()
+    rng = random.Random(5)
+    xs = [rng.expovariate(1 / 0.4) for _ in range(20000)] + [float("nan"), -1.0, 80.0]
+    for x in xs:
+        h.add(x)
+    good = sorted(x for x in xs if x >= 0)
+    assert h.n == len(good)
+    for p in (50, 99):
+        exact = good[math.ceil(p / 100 * len(good)) - 1]
+        assert exact <= h.percentile(p) <= exact + h.BIN_MS + 1e-12
+    assert len(h.counts) == h.N_BINS + 1  # no growth with the number of samples
+    assert h.percentile(100) == math.inf  # the 80 ms sample is in the overflow bin

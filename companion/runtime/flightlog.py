@@ -151,12 +151,37 @@ def format_row(r: CycleRecord) -> str:
     return ",".join(cells) + "\n"
 
 
-def _percentile(xs: list[float], p: float) -> float:
-    if not xs:
-        return math.nan
-    s = sorted(xs)
-    k = min(len(s) - 1, max(0, int(round(p / 100.0 * (len(s) - 1)))))
-    return s[k]
+class LatencyHistogram:
+    """Fixed-memory latency percentiles: 10 us bins up to 50 ms, one overflow bin.
+
+    A flight of hours at 500 Hz must not grow the process (a list of samples did, ~0.2 MB/min);
+    the bin width bounds the percentile error at 0.01 ms.
+    """
+
+    BIN_MS = 0.01
+    N_BINS = 5000
+
+    def __init__(self) -> None:
+        self.counts = [0] * (self.N_BINS + 1)
+        self.n = 0
+
+    def add(self, ms: float) -> None:
+        if not ms >= 0.0:  # NaN or negative: not a latency
+            return
+        self.counts[min(int(ms / self.BIN_MS), self.N_BINS)] += 1
+        self.n += 1
+
+    def percentile(self, p: float) -> float:
+        """Upper edge of the bin holding the p-th percentile (inf if in the overflow bin)."""
+        if self.n == 0:
+            return math.nan
+        rank = max(1, math.ceil(p / 100.0 * self.n))
+        acc = 0
+        for i, c in enumerate(self.counts):
+            acc += c
+            if acc >= rank:
+                return math.inf if i == self.N_BINS else (i + 1) * self.BIN_MS
+        return math.inf
 
 
 class FlightLog:
@@ -178,7 +203,7 @@ class FlightLog:
         self._se = 0.0
         self._err_n = 0
         self._err_max = 0.0
-        self._latencies: list[float] = []
+        self._latency = LatencyHistogram()
 
     def write(self, r: CycleRecord) -> None:
         if self.t_first is None:
@@ -195,8 +220,8 @@ class FlightLog:
                     self._se += e2
                     self._err_n += 1
                     self._err_max = max(self._err_max, math.sqrt(e2))
-        if r.latency_ms is not None and r.sent and len(self._latencies) < 1_000_000:
-            self._latencies.append(r.latency_ms)
+        if r.latency_ms is not None and r.sent:
+            self._latency.add(r.latency_ms)
         if self._fh is not None:
             self._fh.write(format_row(r))
 
@@ -218,8 +243,8 @@ class FlightLog:
             "engaged_cycles": self.engaged_rows,
             "rmse_m": None if math.isnan(rmse) else round(rmse, 4),
             "max_err_m": round(self._err_max, 4) if self._err_n else None,
-            "latency_p50_ms": _round(_percentile(self._latencies, 50)),
-            "latency_p99_ms": _round(_percentile(self._latencies, 99)),
+            "latency_p50_ms": _round(self._latency.percentile(50)),
+            "latency_p99_ms": _round(self._latency.percentile(99)),
             "log": str(self.path) if self.path is not None else None,
         }
         out.update(extra)
@@ -227,7 +252,7 @@ class FlightLog:
 
 
 def _round(x: float) -> float | None:
-    return None if math.isnan(x) else round(x, 4)
+    return None if not math.isfinite(x) else round(x, 4)
 
 
 def summary_line(s: dict[str, Any]) -> str:
