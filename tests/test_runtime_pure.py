@@ -372,7 +372,7 @@ def test_flightlog_csv_and_summary(tmp_path) -> None:
     assert all(len(r) == len(COLUMNS) for r in rows)
     s = fl.summary(result="done", reason="x", aborts=0)
     assert s["cycles"] == 100 and s["late_cycles"] == 1 and s["rmse_m"] == pytest.approx(0.1)
-    assert s["latency_p50_ms"] == pytest.approx(0.2)
+    assert s["latency_p50_ms"] == pytest.approx(0.2, abs=0.0101)  # 10 us histogram bins
     assert "rmse 0.100 m" in summary_line(s)
 
 
