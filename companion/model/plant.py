@@ -123,21 +123,13 @@ class SlungLoadPlant:
     def p_Q(self) -> Vec3:
         if self.slack:
             return tuple(self._two_body[0:3])  # type: ignore[return-value]
-        x, l = self.x, self.l
-        return (x[0] - l * x[6], x[1] - l * x[7], x[2] - l * x[8])
+        return self.p_Q_taut()
 
     @property
     def v_Q(self) -> Vec3:
         if self.slack:
             return tuple(self._two_body[3:6])  # type: ignore[return-value]
-        x, l = self.x, self.l
-        qx, qy, qz, wx, wy, wz = x[6], x[7], x[8], x[9], x[10], x[11]
-        # v_Q = v_L - l q_dot, q_dot = omega x q
-        return (
-            x[3] - l * (wy * qz - wz * qy),
-            x[4] - l * (wz * qx - wx * qz),
-            x[5] - l * (wx * qy - wy * qx),
-        )
+        return self.v_Q_taut()
 
     @property
     def thrust_dir(self) -> Vec3:
@@ -292,10 +284,12 @@ class SlungLoadPlant:
         self.tension = 0.0
 
     def p_Q_taut(self) -> Vec3:
+        """p_Q = p_L - l q of the taut state."""
         x, l = self.x, self.l
         return (x[0] - l * x[6], x[1] - l * x[7], x[2] - l * x[8])
 
     def v_Q_taut(self) -> Vec3:
+        """v_Q = v_L - l q_dot, q_dot = omega x q, of the taut state."""
         x, l = self.x, self.l
         qx, qy, qz, wx, wy, wz = x[6], x[7], x[8], x[9], x[10], x[11]
         return (
