@@ -51,10 +51,19 @@ def series_from_sim(res) -> Series:  # noqa: ANN001 - SimResult, imported lazily
 
 
 def _mark_events(ax, s: Series) -> None:  # noqa: ANN001
-    for t, label in s.events:
+    """Vertical markers; events closer than 2 % of the run share one label (readable text)."""
+    span = float(s.t[-1] - s.t[0]) if len(s.t) > 1 else 1.0
+    groups: list[tuple[float, list[str]]] = []
+    for t, label in sorted(s.events):
         ax.axvline(t, color="tab:red", lw=0.8, ls=":")
+        if groups and t - groups[-1][0] < 0.02 * span:
+            groups[-1][1].append(label)
+        else:
+            groups.append((t, [label]))
+    for t, labels in groups:
+        text = labels[-1] if len(labels) == 1 else f"{labels[-1]} (+{len(labels) - 1})"
         ax.annotate(
-            label,
+            text,
             (t, 1.0),
             xycoords=("data", "axes fraction"),
             fontsize=6,
