@@ -18,7 +18,27 @@ controller:
   # vehicle gets more thrust than commanded (plant.thrust_scale 1.3: the paper's gains oscillate at
   # 1.4 m, with K_p/K_v raised it flies away); slowing it halves the Monte Carlo failures (38 -> 18
   # of 200) for +0.008 m on case 2. K_q = 3 still meets the proof's K_q > 2. K_omega as the paper's.
-  gains: {k_p: 1.2, k_v: 3.0, k_q: 3.0, k_omega: 20.0, k_f: 10.0, k_fgamma: 10.0}
+  # K_p 1.2 -> 1.38, K_v 3.0 -> 3.45 with thrust_gain below: without it loops 1-2 ran at b = 1.154
+  # times their gains on the paper's plant (m_A0/m_A = 0.30/0.26); with b_hat they run at the
+  # configured ones, so these are the old effective gains (x1.15).
+  gains: {k_p: 1.38, k_v: 3.45, k_q: 3.0, k_omega: 20.0, k_f: 10.0, k_fgamma: 10.0}
+  # Online thrust gain b_hat = k_T m_A0/m_A (control/prefilter.py): for the first calibrate_time s
+  # it is the only vertical unknown (the prefilter's d_z held at 0, its vertical correction goes to
+  # b_hat), learning only with the cable within max_tilt_deg of vertical (on the saturation circle
+  # the tilted load drag otherwise drove it to its 2.5 clamp); then b_hat is held and d_z is a
+  # disturbance state again (at constant thrust a vertical force looks like a gain: learning all
+  # flight put slack-gust's downburst into b_hat, 0.18 -> 1.45 m). Loop 2 uses m_A0/b_hat, the
+  # filter and the omega-DO b_hat F_o. Without it the light/long/strong corner (b = 1.98) flies
+  # away (474 m) and 13 of 200 circle Monte Carlo runs fail. scale_loop4 (m_Q l/b_hat in loop 4)
+  # measured worse on case 2 (0.071 -> 0.094 m): off.
+  thrust_gain:
+    enabled: true
+    b_min: 0.5
+    b_max: 2.5
+    max_rate: 5.0
+    max_tilt_deg: 20.0
+    calibrate_time: 3.0
+    scale_loop4: false
   # The omega-DO (38) keeps the paper's super-twisting form: omega is not noisy in case 3 and it
   # sees the applied force. The v-DO (25) is replaced by the prefilter's disturbance state below
   # (disturbance_feed), which is a linear estimator of the same Delta_F/m_A0 that does not
@@ -37,7 +57,9 @@ controller:
     dist_model: ramp
     dist_noise: 2.0       # bandwidth of the Delta_F estimate: 5 tracks better, 1 is quieter
     disturbance_feed: true
-    max_dist: 20.0
+    # 20 -> 30 with thrust_gain: d is then the true disturbance acceleration (the old d_z also held
+    # -(b-1) g/b), and slack-gust's 6 N downburst is 23 m/s^2 (20: 0.82 m, 30: 0.095 m steady).
+    max_dist: 30.0
   quad: {k1: 1.0, k2: 2.4, k_i: 1.5, k_f: 15.0}
   epsilon_t: -0.5
   init: input               # filters start at their inputs: no start-up kick

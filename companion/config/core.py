@@ -98,6 +98,36 @@ class AntiWindupConfig(Strict):
     freeze_observers: bool = False
 
 
+class ThrustGainConfig(Strict):
+    """Online estimate ``b_hat`` of the thrust gain ``b = k_T m_A0 / m_A`` (the vehicle's acceleration
+    per commanded newton over the nominal model's), off by default (the paper's nominal model).
+
+    While ``b_hat`` learns (always, or the first ``calibrate_time`` s), ``b`` is the only vertical
+    unknown: the prefilter's vertical disturbance state is held at zero and its vertical correction
+    updates ``b_hat`` instead (d_z = (b - b_hat) r_z with ``r_z = (q.F_o) q_z / m_A0``). The
+    prefilter and the omega-DO are fed ``b_hat F_o``; loop 2's ``m_A0`` becomes ``m_A0 / b_hat``
+    (and loop 4's / (31)'s ``m_Q l`` with ``scale_loop4``).
+    Needs ``prefilter.enabled`` and ``prefilter.disturbance_feed`` (else ``b_hat`` stays 1).
+    """
+
+    enabled: bool = False
+    b_min: float = Field(0.5, gt=0, description="lower clamp of b_hat")
+    b_max: float = Field(2.5, gt=0, description="upper clamp of b_hat")
+    max_rate: float = Field(5.0, gt=0, description="rate limit of b_hat, 1/s")
+    # The vertical correction is divided by r_z: no update while |r_z| < min_accel g.
+    min_accel: float = Field(0.3, gt=0, le=1.0, description="fraction of g")
+    gain: float = Field(1.0, gt=0, description="multiplier of the filter's d-gain for b_hat")
+    scale_loop4: bool = Field(False, description="loop 4 and (31) use m_Q l / b_hat")
+    max_tilt_deg: float = Field(89.0, gt=0, le=90.0, description="b_hat learns within this")
+    # 0: b_hat learns all flight and is the only vertical unknown. > 0: it learns for this long
+    # after reset, then is held and the prefilter's d_z is a disturbance state again (a constant
+    # vertical force and a gain change look alike at constant thrust).
+    calibrate_time: float = Field(0.0, ge=0, description="s")
+    track_rate: float = Field(
+        0.0, ge=0, description="after calibration: share of d_z to b_hat, 1/s"
+    )
+
+
 class ControllerConfig(Strict):
     type: Literal["proposed", "no-do", "quad"] = "proposed"
     gains: ProposedGains = ProposedGains()
@@ -116,6 +146,7 @@ class ControllerConfig(Strict):
     feedforward_filter_hz: float = Field(0.0, ge=0)
     anti_windup: AntiWindupConfig = AntiWindupConfig()
     prefilter: PrefilterConfig = PrefilterConfig()
+    thrust_gain: ThrustGainConfig = ThrustGainConfig()
 
 
 class Limits(Strict):

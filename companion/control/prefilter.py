@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from companion.config.core import PrefilterConfig
+from companion.config.core import PrefilterConfig, ThrustGainConfig
 from companion.types import Vec3
 
 Gain = tuple[tuple[float, ...], ...]
@@ -99,10 +99,33 @@ class LoadStateFilter:
     next sample (zero-order hold). ``p``, ``v``, ``d`` are the estimates after the last update.
     """
 
-    __slots__ = ("cfg", "h0", "_gains", "p", "v", "d", "j", "u", "ready")
+    __slots__ = (
+        "cfg",
+        "h0",
+        "_gains",
+        "p",
+        "v",
+        "d",
+        "j",
+        "u",
+        "ready",
+        "tg",
+        "b",
+        "r",
+        "t",
+        "cos2",
+    )
 
-    def __init__(self, cfg: PrefilterConfig, h: float) -> None:
+    def __init__(self, cfg: PrefilterConfig, h: float, tg: ThrustGainConfig | None = None) -> None:
         self.cfg = cfg
+        # Thrust-gain mode (controller.thrust_gain): v_dot = u + b r + d with d_z held at 0, the
+        # vertical correction of d updates b instead (module docstring). None: off.
+        self.tg = tg if tg is not None and tg.enabled else None
+        self.b = 1.0
+        self.r: Vec3 = (0.0, 0.0, 0.0)
+        self.t = 0.0  # time since reset (the calibration window of b_hat)
+        c = math.cos(math.radians(tg.max_tilt_deg)) if self.tg is not None else 0.0
+        self.cos2 = c * c
         self.h0 = h
         self._gains: dict[tuple[float, bool], Gain] = {}
         self.p: Vec3 = (0.0, 0.0, 0.0)
@@ -137,11 +160,18 @@ class LoadStateFilter:
         self.p, self.v, self.d = p, v, d
         self.j = (0.0, 0.0, 0.0)
         self.u = (0.0, 0.0, 0.0)
+        self.r = (0.0, 0.0, 0.0)
+        self.b = 1.0
+        self.t = 0.0
         self.ready = True
 
-    def set_input(self, u: Vec3) -> None:
-        """Known acceleration (m/s^2) over the coming sample interval."""
+    def set_input(self, u: Vec3, r: Vec3 | None = None) -> None:
+        """Known acceleration (m/s^2) over the coming sample interval; in thrust-gain mode ``u`` is
+        the part without thrust and ``r`` the nominal thrust acceleration ``(q.F_o) q / m_A0``,
+        which acts as ``b r``."""
         self.u = u
+        if r is not None:
+            self.r = r
 
     def update(
         self, z_p: Vec3, z_v: Vec3 | None, h: float, hold: bool = False
@@ -152,6 +182,8 @@ class LoadStateFilter:
         if not self.ready:
             self.reset(z_p, z_v if z_v is not None else (0.0, 0.0, 0.0))
             return self.p, self.v
+        if self.tg is not None:
+            return self._update_b(z_p, z_v, h, hold)
         p, v, d, j, u = self.p, self.v, self.d, self.j, self.u
         hh, hhh = 0.5 * h * h, h * h * h / 6.0
         ax, ay, az = u[0] + d[0], u[1] + d[1], u[2] + d[2]
@@ -185,4 +217,67 @@ class LoadStateFilter:
             k = lim / n
             dx, dy, dz = dx * k, dy * k, dz * k
         self.p, self.v, self.d = (px, py, pz), (vx, vy, vz), (dx, dy, dz)
+        return self.p, self.v
+
+    def _update_b(self, z_p: Vec3, z_v: Vec3 | None, h: float, hold: bool) -> tuple[Vec3, Vec3]:
+        """``update`` in thrust-gain mode: ``v_dot = u + b_hat r + d``. While ``b_hat`` learns (the
+        first ``calibrate_time`` s, or always when it is 0) ``d_z = j_z = 0`` and the vertical
+        correction the filter would give ``d_z``, ``(b - b_hat) r_z``, goes to ``b_hat`` divided by
+        ``r_z`` (times ``gain``), rate-limited and clamped, only while ``|r_z| >= min_accel g`` and
+        the cable is within ``max_tilt_deg`` of vertical. After it ``b_hat`` is held (or fed the
+        slow share ``track_rate`` of ``d_z``) and ``d_z`` is a disturbance state again."""
+        p, v, d, j, u, r, b = self.p, self.v, self.d, self.j, self.u, self.r, self.b
+        tg = self.tg
+        assert tg is not None
+        self.t += h
+        learn = tg.calibrate_time <= 0.0 or self.t <= tg.calibrate_time
+        hh, hhh = 0.5 * h * h, h * h * h / 6.0
+        ax, ay, az = u[0] + b * r[0] + d[0], u[1] + b * r[1] + d[1], u[2] + b * r[2] + d[2]
+        jx, jy, jz = j
+        px = p[0] + h * v[0] + hh * ax + hhh * jx
+        py = p[1] + h * v[1] + hh * ay + hhh * jy
+        pz = p[2] + h * v[2] + hh * az + hhh * jz
+        vx, vy, vz = v[0] + h * ax + hh * jx, v[1] + h * ay + hh * jy, v[2] + h * az + hh * jz
+        dx, dy, dz = d[0] + h * jx, d[1] + h * jy, d[2] + h * jz
+        rx, ry, rz = z_p[0] - px, z_p[1] - py, z_p[2] - pz
+        if z_v is not None:
+            (k0, c0), (k1, c1), (k2, c2), (k3, c3) = self.gain(h, True)
+            sx, sy, sz = z_v[0] - vx, z_v[1] - vy, z_v[2] - vz
+            px, py, pz = px + k0 * rx + c0 * sx, py + k0 * ry + c0 * sy, pz + k0 * rz + c0 * sz
+            vx, vy, vz = vx + k1 * rx + c1 * sx, vy + k1 * ry + c1 * sy, vz + k1 * rz + c1 * sz
+            dx, dy, ddz = dx + k2 * rx + c2 * sx, dy + k2 * ry + c2 * sy, k2 * rz + c2 * sz
+            jx, jy, djz = jx + k3 * rx + c3 * sx, jy + k3 * ry + c3 * sy, k3 * rz + c3 * sz
+        else:
+            (k0,), (k1,), (k2,), (k3,) = self.gain(h, False)
+            px, py, pz = px + k0 * rx, py + k0 * ry, pz + k0 * rz
+            vx, vy, vz = vx + k1 * rx, vy + k1 * ry, vz + k1 * rz
+            dx, dy, ddz = dx + k2 * rx, dy + k2 * ry, k2 * rz
+            jx, jy, djz = jx + k3 * rx, jy + k3 * ry, k3 * rz
+        self.p, self.v = (px, py, pz), (vx, vy, vz)
+        if hold:
+            return self.p, self.v
+        r2 = r[2]
+        ok = abs(r2) >= tg.min_accel * 9.81 and r2 * r2 >= self.cos2 * (
+            r[0] * r[0] + r[1] * r[1] + r2 * r2
+        )
+        if learn:
+            db = tg.gain * ddz / r2 if ok else 0.0
+        else:
+            dz, jz = dz + ddz, jz + djz
+            db = tg.track_rate * h * dz / r2 if ok and tg.track_rate > 0.0 else 0.0
+        if db != 0.0:
+            lim = tg.max_rate * h
+            db = lim if db > lim else (-lim if db < -lim else db)
+            bn = b + db
+            bn = tg.b_min if bn < tg.b_min else (tg.b_max if bn > tg.b_max else bn)
+            if not learn:  # hand the share over: b_hat r_z + d_z unchanged
+                dz -= (bn - b) * r2
+            self.b = bn
+        self.j = (jx, jy, jz)
+        lim = self.cfg.max_dist
+        n = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if n > lim:
+            k = lim / n
+            dx, dy, dz = dx * k, dy * k, dz * k
+        self.d = (dx, dy, dz)
         return self.p, self.v

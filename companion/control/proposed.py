@@ -66,9 +66,17 @@ class CompositeBackstepping:
         )
         self.do_M = FiniteTimeObserver(cfg.controller.observer, cfg.controller.observer.max_moment)
         pf = cfg.controller.prefilter
-        self.pf = LoadStateFilter(pf, 1.0 / cfg.sim.control_rate) if pf.enabled else None
+        tg = cfg.controller.thrust_gain
+        self.pf = (
+            LoadStateFilter(pf, 1.0 / cfg.sim.control_rate, tg if self.observers else None)
+            if pf.enabled
+            else None
+        )
         self.pf_v = pf.use_velocity
         self.pf_d = pf.disturbance_feed and self.pf is not None
+        # Thrust-gain estimate b_hat (controller.thrust_gain): lives in the prefilter, which must
+        # also be the disturbance feed (its d_z is what b_hat replaces).
+        self.tg = tg.enabled and self.pf_d and self.observers
 
     def configure(self, cfg: Config) -> None:
         """(Re)load gains and the nominal model; the filter and observer states are kept, so a
@@ -90,6 +98,7 @@ class CompositeBackstepping:
         self.sat_targets = aw.saturate_targets
         self.freeze = aw.freeze_observers
         self.a_ff = 2.0 * math.pi * c.feedforward_filter_hz
+        self.scale4 = c.thrust_gain.scale_loop4
         if hasattr(self, "do_F"):
             for do, clamp in (
                 (self.do_F, c.observer.max_force / self.m_A0),
@@ -102,6 +111,8 @@ class CompositeBackstepping:
     def _targets(self, p: Vec3, v: Vec3, r: RefPoint) -> tuple[Vec3, Vec3, Vec3, Vec3]:
         """e_p, e_v, F_t (after (29)) and q_t from the load position and velocity used."""
         kp, kv, m, g = self.k_p, self.k_v, self.m_A0, self.g
+        if self.tg:  # loop 2 in newtons of the vehicle that gets b x the nominal acceleration
+            m = m / self.pf.b  # type: ignore[union-attr]
         pd, vd, ad = r.p, r.v, r.a
         epx, epy, epz = p[0] - pd[0], p[1] - pd[1], p[2] - pd[2]
         evx = v[0] - (-kp * epx + vd[0])
@@ -183,6 +194,9 @@ class CompositeBackstepping:
             p, v = pf.update(state.p_L, state.v_L if self.pf_v else None, dt, self.hold)
         else:
             p, v = state.p_L, state.v_L
+        tg = self.tg
+        b = pf.b if tg else 1.0  # type: ignore[union-attr]
+        mql = m_Q * l / b if tg and self.scale4 else m_Q * l
         e_p, e_v, F_t, q_t = self._targets(p, v, ref)
         if self.a_tf > 0.0:  # optional low-pass of the target force ahead of the filter (28)
             a, o = 1.0 - math.exp(-self.a_tf * dt), self.F_tf
@@ -204,7 +218,7 @@ class CompositeBackstepping:
 
         # Parallel part (31).
         w2 = wx * wx + wy * wy + wz * wz
-        par = qx * F_t[0] + qy * F_t[1] + qz * F_t[2] + m_Q * l * w2
+        par = qx * F_t[0] + qy * F_t[1] + qz * F_t[2] + mql * w2
 
         # Loop 3: cable direction.
         gx, gy, gz = qd[1] * qz - qd[2] * qy, qd[2] * qx - qd[0] * qz, qd[0] * qy - qd[1] * qx
@@ -225,7 +239,6 @@ class CompositeBackstepping:
             fx_, fy_, fz_ = o
         else:
             fx_, fy_, fz_ = dwx, dwy, dwz
-        mql = m_Q * l
         sx = mql * (-kw * (wx - wld[0]) + ff * fx_ - dM[0])
         sy = mql * (-kw * (wy - wld[1]) + ff * fy_ - dM[1])
         sz = mql * (-kw * (wz - wld[2]) + ff * fz_ - dM[2])
@@ -245,13 +258,23 @@ class CompositeBackstepping:
         if self.observers or pf is not None:
             Fo = (T * td[0], T * td[1], T * td[2]) if td is not None else F
             w2 = wx * wx + wy * wy + wz * wz
-            rad = (qx * Fo[0] + qy * Fo[1] + qz * Fo[2] - m_Q * l * w2) / self.m_A0
-            u = (rad * qx, rad * qy, rad * qz + self.g)  # known part of v_L_dot (9)
             self.hold = hold = self.freeze and sat
-            if self.observers:
-                self._update_observers(state, v, u, Fo, dt, hold)
-            if pf is not None:
-                pf.set_input(u)
+            if tg:
+                # v_L_dot = u + b r: r the nominal thrust acceleration, u the rest of (9).
+                ft, cen = (
+                    (qx * Fo[0] + qy * Fo[1] + qz * Fo[2]) / self.m_A0,
+                    -m_Q * l * w2 / self.m_A0,
+                )
+                u = (cen * qx, cen * qy, cen * qz + self.g)
+                self._update_observers(state, v, u, (b * Fo[0], b * Fo[1], b * Fo[2]), dt, hold)
+                pf.set_input(u, (ft * qx, ft * qy, ft * qz))  # type: ignore[union-attr]
+            else:
+                rad = (qx * Fo[0] + qy * Fo[1] + qz * Fo[2] - m_Q * l * w2) / self.m_A0
+                u = (rad * qx, rad * qy, rad * qz + self.g)  # known part of v_L_dot (9)
+                if self.observers:
+                    self._update_observers(state, v, u, Fo, dt, hold)
+                if pf is not None:
+                    pf.set_input(u)
 
         # Propagate the filter states to the next sample.
         self.q_d = _rotate(qd, (wdx, wdy, wdz), dt)
