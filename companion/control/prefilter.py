@@ -138,10 +138,11 @@ class LoadStateFilter:
         self.gain(h, False)
 
     def gain(self, h: float, with_v: bool) -> Gain:
-        """The gain for sample time ``h`` (the design one unless ``h`` is >10 % off)."""
-        if abs(h - self.h0) <= 0.1 * self.h0:
-            h = self.h0
-        key = (round(h, 6), with_v)
+        """The gain for sample time ``h``, quantised to 10 % steps of the design one: a runtime
+        with jittery sample times then computes a bounded handful of gains, not one per dt."""
+        ratio = max(1, round(h / self.h0 * 10)) / 10
+        h = ratio * self.h0
+        key = (ratio, with_v)
         g = self._gains.get(key)
         if g is None:
             c = self.cfg
