@@ -324,7 +324,7 @@ def run_companion(
         "--set",
         "mavlink.heartbeat_timeout_s=1.0",
         "--set",
-        "mission.prestream_s=1.0",
+        "mission.prestream_s=1.1",  # PX4 wants > 1 s; 0.1 s of margin over loopback jitter
         "--set",
         "mission.engage=request",  # these tests watch the app ask for the mode
     ]

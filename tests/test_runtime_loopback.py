@@ -99,7 +99,7 @@ def test_px4_prestream_offboard_rate_and_handback(peers, tmp_path: Path) -> None
 
     # Pre-stream: >= 1 s of set points at > 2 Hz before the mode request, at hover thrust.
     pre = [r for r in sps if r.t < req.t]
-    assert pre and req.t - pre[0].t >= 1.0
+    assert pre and req.t - pre[0].t > 1.0  # PX4: more than 1 s (configured 1.1 s)
     assert len(pre) / (req.t - pre[0].t) > 2.0
     assert all(abs(r.msg.thrust - PX4.thrust_model.hover_throttle) < 1e-6 for r in pre)
 
