@@ -185,29 +185,12 @@ class LoadStateFilter:
             return self.p, self.v
         if self.tg is not None:
             return self._update_b(z_p, z_v, h, hold)
-        p, v, d, j, u = self.p, self.v, self.d, self.j, self.u
-        hh, hhh = 0.5 * h * h, h * h * h / 6.0
-        ax, ay, az = u[0] + d[0], u[1] + d[1], u[2] + d[2]
-        jx, jy, jz = j
-        px = p[0] + h * v[0] + hh * ax + hhh * jx
-        py = p[1] + h * v[1] + hh * ay + hhh * jy
-        pz = p[2] + h * v[2] + hh * az + hhh * jz
-        vx, vy, vz = v[0] + h * ax + hh * jx, v[1] + h * ay + hh * jy, v[2] + h * az + hh * jz
-        dx, dy, dz = d[0] + h * jx, d[1] + h * jy, d[2] + h * jz
-        rx, ry, rz = z_p[0] - px, z_p[1] - py, z_p[2] - pz
-        if z_v is not None:
-            (k0, c0), (k1, c1), (k2, c2), (k3, c3) = self.gain(h, True)
-            sx, sy, sz = z_v[0] - vx, z_v[1] - vy, z_v[2] - vz
-            px, py, pz = px + k0 * rx + c0 * sx, py + k0 * ry + c0 * sy, pz + k0 * rz + c0 * sz
-            vx, vy, vz = vx + k1 * rx + c1 * sx, vy + k1 * ry + c1 * sy, vz + k1 * rz + c1 * sz
-            dx, dy, dz = dx + k2 * rx + c2 * sx, dy + k2 * ry + c2 * sy, dz + k2 * rz + c2 * sz
-            jx, jy, jz = jx + k3 * rx + c3 * sx, jy + k3 * ry + c3 * sy, jz + k3 * rz + c3 * sz
-        else:
-            (k0,), (k1,), (k2,), (k3,) = self.gain(h, False)
-            px, py, pz = px + k0 * rx, py + k0 * ry, pz + k0 * rz
-            vx, vy, vz = vx + k1 * rx, vy + k1 * ry, vz + k1 * rz
-            dx, dy, dz = dx + k2 * rx, dy + k2 * ry, dz + k2 * rz
-            jx, jy, jz = jx + k3 * rx, jy + k3 * ry, jz + k3 * rz
+        u, d = self.u, self.d
+        (px, py, pz), (vx, vy, vz), dp, jp, kd, kj = self._predict_correct(
+            z_p, z_v, h, (u[0] + d[0], u[1] + d[1], u[2] + d[2])
+        )
+        dx, dy, dz = dp[0] + kd[0], dp[1] + kd[1], dp[2] + kd[2]
+        jx, jy, jz = jp[0] + kj[0], jp[1] + kj[1], jp[2] + kj[2]
         if hold:
             self.p, self.v = (px, py, pz), (vx, vy, vz)
             return self.p, self.v
@@ -220,6 +203,37 @@ class LoadStateFilter:
         self.p, self.v, self.d = (px, py, pz), (vx, vy, vz), (dx, dy, dz)
         return self.p, self.v
 
+    def _predict_correct(
+        self, z_p: Vec3, z_v: Vec3 | None, h: float, a: Vec3
+    ) -> tuple[Vec3, Vec3, Vec3, Vec3, Vec3, Vec3]:
+        """One step of the steady-state Kalman filter with acceleration ``a`` over ``h``: the
+        corrected position and velocity, the predicted disturbance and its rate, and the
+        corrections the measurement gives them (left to the caller to apply)."""
+        p, v, d, j = self.p, self.v, self.d, self.j
+        hh, hhh = 0.5 * h * h, h * h * h / 6.0
+        ax, ay, az = a
+        jx, jy, jz = j
+        px = p[0] + h * v[0] + hh * ax + hhh * jx
+        py = p[1] + h * v[1] + hh * ay + hhh * jy
+        pz = p[2] + h * v[2] + hh * az + hhh * jz
+        vx, vy, vz = v[0] + h * ax + hh * jx, v[1] + h * ay + hh * jy, v[2] + h * az + hh * jz
+        dp = (d[0] + h * jx, d[1] + h * jy, d[2] + h * jz)
+        rx, ry, rz = z_p[0] - px, z_p[1] - py, z_p[2] - pz
+        if z_v is not None:
+            (k0, c0), (k1, c1), (k2, c2), (k3, c3) = self.gain(h, True)
+            sx, sy, sz = z_v[0] - vx, z_v[1] - vy, z_v[2] - vz
+            pc = (px + k0 * rx + c0 * sx, py + k0 * ry + c0 * sy, pz + k0 * rz + c0 * sz)
+            vc = (vx + k1 * rx + c1 * sx, vy + k1 * ry + c1 * sy, vz + k1 * rz + c1 * sz)
+            kd = (k2 * rx + c2 * sx, k2 * ry + c2 * sy, k2 * rz + c2 * sz)
+            kj = (k3 * rx + c3 * sx, k3 * ry + c3 * sy, k3 * rz + c3 * sz)
+        else:
+            (k0,), (k1,), (k2,), (k3,) = self.gain(h, False)
+            pc = (px + k0 * rx, py + k0 * ry, pz + k0 * rz)
+            vc = (vx + k1 * rx, vy + k1 * ry, vz + k1 * rz)
+            kd = (k2 * rx, k2 * ry, k2 * rz)
+            kj = (k3 * rx, k3 * ry, k3 * rz)
+        return pc, vc, dp, j, kd, kj
+
     def _update_b(self, z_p: Vec3, z_v: Vec3 | None, h: float, hold: bool) -> tuple[Vec3, Vec3]:
         """``update`` in thrust-gain mode: ``v_dot = u + b_hat r + d``. While ``b_hat`` learns (the
         first ``calibrate_time`` s, or always when it is 0) ``d_z = j_z = 0`` and the vertical
@@ -227,33 +241,16 @@ class LoadStateFilter:
         ``r_z`` (times ``gain``), rate-limited and clamped, only while ``|r_z| >= min_accel g`` and
         the cable is within ``max_tilt_deg`` of vertical. After it ``b_hat`` is held (or fed the
         slow share ``track_rate`` of ``d_z``) and ``d_z`` is a disturbance state again."""
-        p, v, d, j, u, r, b = self.p, self.v, self.d, self.j, self.u, self.r, self.b
+        d, u, r, b = self.d, self.u, self.r, self.b
         tg = self.tg
         assert tg is not None
         self.t += h
         learn = tg.calibrate_time <= 0.0 or self.t <= tg.calibrate_time
-        hh, hhh = 0.5 * h * h, h * h * h / 6.0
-        ax, ay, az = u[0] + b * r[0] + d[0], u[1] + b * r[1] + d[1], u[2] + b * r[2] + d[2]
-        jx, jy, jz = j
-        px = p[0] + h * v[0] + hh * ax + hhh * jx
-        py = p[1] + h * v[1] + hh * ay + hhh * jy
-        pz = p[2] + h * v[2] + hh * az + hhh * jz
-        vx, vy, vz = v[0] + h * ax + hh * jx, v[1] + h * ay + hh * jy, v[2] + h * az + hh * jz
-        dx, dy, dz = d[0] + h * jx, d[1] + h * jy, d[2] + h * jz
-        rx, ry, rz = z_p[0] - px, z_p[1] - py, z_p[2] - pz
-        if z_v is not None:
-            (k0, c0), (k1, c1), (k2, c2), (k3, c3) = self.gain(h, True)
-            sx, sy, sz = z_v[0] - vx, z_v[1] - vy, z_v[2] - vz
-            px, py, pz = px + k0 * rx + c0 * sx, py + k0 * ry + c0 * sy, pz + k0 * rz + c0 * sz
-            vx, vy, vz = vx + k1 * rx + c1 * sx, vy + k1 * ry + c1 * sy, vz + k1 * rz + c1 * sz
-            dx, dy, ddz = dx + k2 * rx + c2 * sx, dy + k2 * ry + c2 * sy, k2 * rz + c2 * sz
-            jx, jy, djz = jx + k3 * rx + c3 * sx, jy + k3 * ry + c3 * sy, k3 * rz + c3 * sz
-        else:
-            (k0,), (k1,), (k2,), (k3,) = self.gain(h, False)
-            px, py, pz = px + k0 * rx, py + k0 * ry, pz + k0 * rz
-            vx, vy, vz = vx + k1 * rx, vy + k1 * ry, vz + k1 * rz
-            dx, dy, ddz = dx + k2 * rx, dy + k2 * ry, k2 * rz
-            jx, jy, djz = jx + k3 * rx, jy + k3 * ry, k3 * rz
+        a = (u[0] + b * r[0] + d[0], u[1] + b * r[1] + d[1], u[2] + b * r[2] + d[2])
+        (px, py, pz), (vx, vy, vz), dp, jp, kd, kj = self._predict_correct(z_p, z_v, h, a)
+        # The vertical corrections stay separate: they go to b_hat while it learns.
+        dx, dy, dz, ddz = dp[0] + kd[0], dp[1] + kd[1], dp[2], kd[2]
+        jx, jy, jz, djz = jp[0] + kj[0], jp[1] + kj[1], jp[2], kj[2]
         self.p, self.v = (px, py, pz), (vx, vy, vz)
         if hold:
             return self.p, self.v
