@@ -366,3 +366,48 @@ def test_bad_packets_counted() -> None:
         assert link.stats()["crc_errors"] >= 1
 
     run(body)
+
+
+def test_udpin_sends_only_to_the_autopilot_address() -> None:
+    """A local process that sends us datagrams (even valid MAVLink from another id) must not be
+    added to the recipients of our set points; an autopilot restarted on a new port replaces
+    the old address."""
+
+    async def main() -> None:
+        port = free_udp_port()
+        link = MavLink(MavlinkConfig(url=f"udpin:127.0.0.1:{port}", target_system=1))
+        await link.start()
+        ap = FakeAutopilot(port)
+        intruder = FakeAutopilot(port, sysid=42, compid=1)  # another system on the same port
+        try:
+            ap.start()
+            intruder.start()
+            for _ in range(20):
+                ap.heartbeat(6 << 16)
+                intruder.heartbeat(6 << 16)
+                await asyncio.sleep(0.01)
+            for k in range(20):
+                link.send_attitude_target(k, (1.0, 0.0, 0.0, 0.0), 0.5)
+                await asyncio.sleep(0.005)
+            await asyncio.sleep(0.1)
+            assert len(ap.of_type("SET_ATTITUDE_TARGET")) == 20
+            assert not intruder.of_type("SET_ATTITUDE_TARGET")
+            assert link.endpoint.stats()["peer_changes"] == 1
+            # The autopilot comes back from another port: it becomes the only recipient.
+            ap2 = FakeAutopilot(port)
+            ap2.start()
+            for _ in range(5):
+                ap2.heartbeat(6 << 16)
+                await asyncio.sleep(0.01)
+            link.send_attitude_target(99, (1.0, 0.0, 0.0, 0.0), 0.5)
+            await asyncio.sleep(0.1)
+            assert len(ap2.of_type("SET_ATTITUDE_TARGET")) == 1
+            assert len(ap.of_type("SET_ATTITUDE_TARGET")) == 20
+            assert link.endpoint.stats()["peer_changes"] == 2
+            ap2.close()
+        finally:
+            ap.close()
+            intruder.close()
+            link.close()
+
+    asyncio.run(main())

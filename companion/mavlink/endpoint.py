@@ -110,6 +110,7 @@ class MavEndpoint:
         signing_key: bytes | None = None,
         allow_unsigned: Callable[[int], bool] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        peer_filter: Callable[[Any], bool] | None = None,
     ) -> None:
         self.url = url
         self.source_system = source_system
@@ -137,6 +138,14 @@ class MavEndpoint:
         # truncated datagram cannot swallow the valid frames of the next ones. Streams (serial,
         # TCP) keep the parser's buffer across reads.
         self.datagram = url.startswith("udp")
+        # udpin: pymavlink sends to every address that ever sent us a datagram, so any local
+        # process could collect our set points. With a peer filter, once a datagram carried a
+        # message passing it (the autopilot's HEARTBEAT) only that address is sent to; a new
+        # one (the autopilot restarted on another port) replaces it.
+        self._peer_filter = peer_filter
+        self.peer: tuple[str, int] | None = None
+        self.peer_changes = 0
+        self._src: tuple[str, int] | None = None
 
     # -- lifecycle -------------------------------------------------------------------------------
     def open(self) -> None:
@@ -214,15 +223,28 @@ class MavEndpoint:
         conn = self.conn
         if conn is None:
             return
+        pinned = self._peer_filter is not None and getattr(conn, "udp_server", False)
         # Drain what is queued (bounded, so a flood cannot starve the loop).
         for _ in range(256):
             try:
-                data = conn.recv()
+                if pinned:
+                    # Read the socket ourselves: conn.recv() would add the sender to the
+                    # connection's send list, whoever it is.
+                    data, self._src = conn.port.recvfrom(65535)
+                else:
+                    data = conn.recv()
+            except (BlockingIOError, InterruptedError):
+                return
             except OSError as exc:
                 log.debug("mavlink recv error: %s", exc)
                 return
             if not data:
                 return
+            if pinned and self.peer is None:
+                # Until the autopilot is identified, answer whoever talks (pymavlink's way);
+                # the state machine sends no set point before an autopilot HEARTBEAT anyway.
+                conn.clients.add(self._src)
+                conn.clients_last_alive[self._src] = time.time()
             self.feed(data)
 
     def feed(self, data: bytes) -> None:
@@ -258,10 +280,22 @@ class MavEndpoint:
                 self.unknown_ids += 1
                 continue
             self.received[mtype] += 1
+            if self._src is not None and self._peer_filter is not None and self._peer_filter(m):
+                self._pin(self._src)
             try:
                 self._on_message(m, t)
             except Exception:  # a handler bug must not kill the reader
                 log.exception("mavlink handler failed on %s", mtype)
+
+    def _pin(self, addr: tuple[str, int]) -> None:
+        if addr != self.peer:
+            if self.peer is not None:
+                log.warning("autopilot address changed %s -> %s", self.peer, addr)
+            self.peer = addr
+            self.peer_changes += 1
+        conn = self.conn
+        conn.clients = {addr}
+        conn.clients_last_alive = {addr: time.time()}
 
     def _reset_parser(self) -> None:
         mav = self.mav
@@ -295,5 +329,7 @@ class MavEndpoint:
             "truncated": self.truncated,
             "unknown_ids": self.unknown_ids,
             "send_errors": self.send_errors,
+            "peer": list(self.peer) if self.peer is not None else None,
+            "peer_changes": self.peer_changes,
             "signed": bool(s is not None and s.secret_key is not None),
         }

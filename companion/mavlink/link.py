@@ -131,6 +131,7 @@ class MavLink:
             self._handle,
             signing_key=key,
             clock=clock,
+            peer_filter=self._is_autopilot_heartbeat,
         )
         self.status = AutopilotStatus()
         self.attitude: AttitudeSample | None = None
@@ -221,6 +222,15 @@ class MavLink:
             return True
         self.rejected["other_system"] += 1
         return False
+
+    def _is_autopilot_heartbeat(self, m: Any) -> bool:
+        """The message that identifies the autopilot's address (no counting: a pure test)."""
+        ts = self.cfg.target_system
+        return (
+            m.get_type() == "HEARTBEAT"
+            and (ts == 0 or m.get_srcSystem() == ts)
+            and m.get_srcComponent() == 1
+        )
 
     def _from_autopilot(self, m: Any) -> bool:
         """The target system's autopilot component (1), as for its HEARTBEAT."""
