@@ -103,3 +103,17 @@ def test_check_config_cli_exit_codes(tmp_path):
     )
     assert bad.returncode == 2
     assert len(bad.stderr.strip().splitlines()) == 1 and "c.yaml:" in bad.stderr
+
+
+def test_partial_nested_override_keeps_sibling_defaults(tmp_path):
+    """A --set (or a file) naming one key of a nested section changes only that key: the
+    mission's default circle must not silently become the ReferenceConfig class default (hover)."""
+    c = load_config(None, ["mission.reference.climb_rate=0.1"]).config
+    assert c.mission.reference.kind == "circle" and c.mission.reference.climb_rate == 0.1
+    p = write(tmp_path, "mission:\n  reference:\n    radius: 0.5\n")
+    c = load_config(p).config
+    assert c.mission.reference.kind == "circle" and c.mission.reference.radius == 0.5
+    # Unknown keys are still errors after the merge, with their line.
+    p = write(tmp_path, "mission:\n  reference:\n    radios: 0.5\n")
+    with pytest.raises(ConfigError, match=r"c.yaml:3: mission.reference.radios: unknown key"):
+        load_config(p)

@@ -196,10 +196,23 @@ def validate(
         ) from exc
 
 
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` onto ``base``, mapping by mapping; anything else in ``over`` replaces."""
+    out = dict(base)
+    for k, v in over.items():
+        b = out.get(k)
+        out[k] = _deep_merge(b, v) if isinstance(b, dict) and isinstance(v, dict) else v
+    return out
+
+
 def load_config(path: str | Path | None, overrides: list[str] | None = None) -> Loaded:
     """Read, override and validate a config file (or the defaults when ``path`` is None)."""
     p = resolve_config_path(path) if path is not None else None
     data, lines = _read_yaml(p) if p is not None else ({}, {})
+    # Onto the full defaults, so that a partial nested section (in the file or a --set such as
+    # mission.reference.climb_rate=0.1) changes only the keys it names: validated alone it would
+    # rebuild that sub-model from its class defaults (mission.reference.kind -> 'hover').
+    data = _deep_merge(Config().model_dump(), data)
     data = apply_overrides(data, overrides or [])
     for item in overrides or []:  # errors in overridden keys point at the command line
         lines[".".join(parse_override(item)[0])] = 0
