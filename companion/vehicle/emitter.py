@@ -17,6 +17,7 @@ import struct
 from dataclasses import dataclass
 
 from companion.config.sim_vehicle import MocapEmitterConfig
+from companion.mocap.receiver import parse_hostport
 from companion.types import Quat, Vec3
 
 QSLM_HEADER = struct.Struct("<4sBBHIQ")
@@ -49,11 +50,12 @@ def encode_qslm(seq: int, t_us: int, bodies: list[BodySample]) -> bytes:
     return b"".join(parts)
 
 
-def parse_host_port(s: str) -> tuple[str, int]:
-    host, _, port = s.rpartition(":")
-    if not host or not port.isdigit():
-        raise ValueError(f"{s!r}: expected HOST:PORT")
-    return host, int(port)
+def destination(text: str) -> tuple[str, int]:
+    """'HOST:PORT' to send to (the receiver's parser; a destination needs a host)."""
+    host, port = parse_hostport(text)
+    if not host:
+        raise ValueError(f"{text!r}: expected HOST:PORT with a host to send to")
+    return host, port
 
 
 class MocapEmitter:
@@ -61,7 +63,7 @@ class MocapEmitter:
 
     def __init__(self, cfg: MocapEmitterConfig, seed: int = 0, to: str | None = None) -> None:
         self.cfg = cfg
-        self.addr = parse_host_port(to or cfg.to)
+        self.addr = destination(to or cfg.to)
         self.rng = random.Random(seed)
         self.period = 1.0 / cfg.rate_hz
         self.next_t = 0.0
