@@ -183,3 +183,40 @@ def test_montecarlo_engines_agree_and_unsupported_falls_back() -> None:
             simulate_batch(c, [0])
     assert choose_engine(cfg, "batched") == ("batched", [])
     assert choose_engine(cfg, "scalar") == ("scalar", [])
+
+
+def test_per_run_controller_values_and_noise_scale_match_scalar_configs() -> None:
+    """A tuner's candidates in one batch: each run flies its own gains, observer gains and
+    prefilter noise figures, noisy or noise-free, and gets its own scalar config's trajectory
+    bit for bit."""
+    from companion.config import Config, apply_overrides
+
+    cfg = _cfg("robust", "circle-noise", 2.5, [])
+    cands = [
+        {"controller.gains.k_q": 3.0, "controller.observer.k_d1": 6.0,
+         "controller.prefilter.dist_noise": 2.0, "controller.prefilter.accel_noise": 0.05},
+        {"controller.gains.k_q": 6.5, "controller.observer.k_d1": 9.0,
+         "controller.prefilter.dist_noise": 5.0, "controller.prefilter.accel_noise": 0.2},
+    ]  # fmt: skip
+    seeds, which, scale = [11, 11, 12, 12, 13], [0, 1, 0, 1, 1], [1.0, 0.0, 0.0, 1.0, 0.5]
+    params = {k: np.array([cands[c][k] for c in which]) for k in cands[0]}
+    fac = {"thrust_scale": np.array([1.0, 1.1, 0.9, 1.2, 1.0])}
+    b = simulate_batch(cfg, seeds, fac, record=True, params=params, noise_scale=np.array(scale))
+    for i in range(len(seeds)):
+        sets = [f"{k}={v!r}" for k, v in cands[which[i]].items()]
+        sets += [f"scenario.noise.sigma_p={0.05 * scale[i]!r}",
+                 f"scenario.noise.sigma_v={0.1 * scale[i]!r}",
+                 f"plant.thrust_scale={float(cfg.plant.thrust_scale * fac['thrust_scale'][i])!r}"]  # fmt: skip
+        c = Config.model_validate(apply_overrides(cfg.model_dump(), sets))
+        res = simulate(c, seed=seeds[i])
+        assert b.steps[i] == res.record.p_L.shape[0]
+        assert np.array_equal(b.p_L[:, i], res.record.p_L)
+        assert np.array_equal(b.thrust[:, i], res.record.thrust)
+    # The candidates really differ (the test could not pass on shared gains).
+    assert not np.array_equal(b.p_L[:, 0], b.p_L[:, 1])
+    with pytest.raises(ValueError, match="cannot vary per run"):
+        simulate_batch(cfg, [1], params={"controller.epsilon_t": np.array([0.1])})
+    with pytest.raises(ValueError, match="shape"):
+        simulate_batch(cfg, [1, 2], params={"controller.gains.k_p": np.array([1.0])})
+    with pytest.raises(ValueError, match="noise_scale"):
+        simulate_batch(cfg, [1], noise_scale=np.array([-1.0]))

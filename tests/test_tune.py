@@ -172,3 +172,74 @@ def test_tune_cmaes_sampler(tmp_path, capsys) -> None:
     for t in study.trials[1:]:  # CMA-ES proposals, inside the bounds, not the start
         assert t.params != study.trials[0].params
         assert 0.55 <= t.params["k_p"] <= 5.0 and 2.2 <= t.params["k_q"] <= 15.0
+
+
+def test_candidates_in_one_batch_score_as_each_alone() -> None:
+    """evaluate_many (one batch per scenario, the nominal circle inside the circle-noise batch)
+    gives every candidate the objective evaluate gives it alone; targets divide the terms."""
+    cfg = short_cfg()
+    nominal = {"circle": short_cfg(scenario="circle")}
+    space = T.search_space(cfg)
+    start = T.start_point(cfg, space)
+    cands = [start, dict(start, k_q=5.0, dist_noise=4.0, k_d1=9.0)]
+    tg = T.Targets(p95=0.1, nominal=(("circle", 0.03),))
+    many = T.evaluate_many(
+        {"circle-noise": cfg}, cands, space, 3, seed=2, targets=tg, nominal_cfgs=nominal
+    )
+    for c, m in zip(cands, many):
+        one = T.evaluate(
+            {"circle-noise": cfg}, c, space, 3, seed=2, targets=tg, nominal_cfgs=nominal
+        )
+        assert m["objective"] == one["objective"]
+        sc, nom = m["scenarios"]["circle-noise"], m["nominal"]["circle"]
+        assert sc["objective"] == pytest.approx(
+            sc["p95_rmse_steady_m"] / 0.1 + sc["failures"], rel=1e-12
+        )
+        assert nom["objective"] == pytest.approx(nom["rmse_steady_m"] / 0.03 + nom["failed"])
+        assert m["objective"] == max(sc["objective"], nom["objective"])
+    assert many[0]["objective"] != many[1]["objective"]
+    # The nominal run is the scalar engine's noise-free circle with the candidate's values.
+    from companion.sim.metrics import compute_metrics
+    from companion.sim.offline import simulate
+
+    c1 = T.apply_params(nominal["circle"], cands[1], space)
+    m = compute_metrics(simulate(c1, seed=2), steady_after=c1.scenario.steady_after)
+    assert many[1]["nominal"]["circle"]["rmse_steady_m"] == m["rmse_steady_m"]
+
+
+def test_tune_batches_trials_with_targets_in_the_provenance(tmp_path, capsys) -> None:
+    import optuna
+
+    extra = ["--batch", "3", "--target-p95", "0.1", "--nominal", "circle=0.03"]
+    assert _tune(tmp_path, 5, study="b", extra=extra) == 0
+    out = json.loads(capsys.readouterr().out)
+    study = optuna.load_study(study_name="b", storage=f"sqlite:///{tmp_path / 't.db'}")
+    assert len(study.trials) == 5  # batches of 3 and 2
+    assert all(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
+    nom = out["nominal"]["circle"]
+    assert nom["target_m"] == 0.03 and out["best_value"] >= nom["rmse_steady_m"] / 0.03
+    text = (tmp_path / "tuned.yaml").read_text()
+    assert "/ 0.1 m, circle's nominal steady RMSE / 0.03 m" in text
+    assert "circle nominal (no model error): steady RMSE" in text
+    for bad in (["--nominal", "circle"], ["--nominal", "circle=-1"], ["--target-p95", "0"],
+                ["--batch", "0"]):  # fmt: skip
+        assert _tune(tmp_path, 1, study="x", extra=bad) == 2
+        assert "error:" in capsys.readouterr().err
+
+
+def test_scalar_engine_jobs_fly_their_own_values() -> None:
+    """Where the batched engine does not run (rigid body, mocap), jobs carry their values to
+    the scalar engine: the same results as a config carrying them."""
+    from companion.sim.montecarlo import Job, draw_samples, run_jobs
+
+    cfg = short_cfg()
+    jobs = [Job(s, (("controller.gains.k_q", 4.5),), 0.0) for s in draw_samples(2, 5)]
+    got = run_jobs(cfg, jobs, engine="scalar")
+    sets = ["controller.gains.k_q=4.5", "scenario.noise.sigma_p=0", "scenario.noise.sigma_v=0"]
+    want = run_montecarlo(
+        with_scenario(load_config("robust", sets[:1]).config, "circle-noise", SHORT + sets[1:]),
+        2, seed=5, progress=False, engine="scalar",
+    )  # fmt: skip
+    assert [r["rmse_steady_m"] for r in got] == [r["rmse_steady_m"] for r in want]
+    plain = run_jobs(cfg, [Job(s) for s in draw_samples(2, 5)], engine="scalar")
+    assert plain[0]["rmse_steady_m"] != got[0]["rmse_steady_m"]

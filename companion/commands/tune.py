@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
+import math
 import shlex
 import sys
 from pathlib import Path
@@ -37,6 +38,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "objective = the worst scenario's); default circle-noise",
     )
     p.add_argument("--trials", type=int, default=50, help="trials to add to the study")
+    p.add_argument(
+        "--batch",
+        type=int,
+        default=8,
+        help="trials evaluated together (one batch per scenario on the batched engine)",
+    )
+    p.add_argument(
+        "--target-p95",
+        type=float,
+        metavar="M",
+        help="p95 target (m): each scenario's p95 is divided by it (objective <= 1: met)",
+    )
+    p.add_argument(
+        "--nominal",
+        action="append",
+        default=[],
+        metavar="SCENARIO=M",
+        help="also fly SCENARIO once without model error; its steady RMSE / M joins the "
+        "objective (repeatable; e.g. circle=0.03 for paper case 2)",
+    )
     p.add_argument("--storage", required=True, help="Optuna storage, e.g. sqlite:///tune.db")
     p.add_argument("--study", required=True, help="study name (resumed when it exists)")
     p.add_argument("--out", required=True, help="tuned YAML to write (the input with the best)")
@@ -74,7 +95,14 @@ def _sampler(optuna: Any, kind: str, seed: int) -> Any:
         # The input profile is the study's first (enqueued) trial; CMA-ES starts at the centre of
         # the (log) bounds (its x0 argument is deprecated in optuna 4.9).
         return optuna.samplers.CmaEsSampler(seed=seed, warn_independent_sampling=False)
-    return optuna.samplers.TPESampler(seed=seed)
+    import warnings
+
+    # multivariate: the gains act together (loop 3 against loop 4, loops 1-2 against the
+    # filter); constant_liar: the trials of one batch are proposed apart. Both are flagged
+    # experimental by Optuna, whose warning would only repeat this.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        return optuna.samplers.TPESampler(seed=seed, multivariate=True, constant_liar=True)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -83,9 +111,24 @@ def main(args: argparse.Namespace) -> int:
     from companion.sim import tune as T
     from companion.sim.scenarios import with_scenario
 
-    if args.trials < 0 or args.runs < 1 or args.workers < 1:
-        print("error: --trials >= 0, --runs and --workers >= 1", file=sys.stderr)
+    if args.trials < 0 or args.runs < 1 or args.workers < 1 or args.batch < 1:
+        print("error: --trials >= 0, --runs, --workers and --batch >= 1", file=sys.stderr)
         return 2
+    if args.target_p95 is not None and not args.target_p95 > 0.0:
+        print(f"error: --target-p95 {args.target_p95}: expected metres > 0", file=sys.stderr)
+        return 2
+    nominal: dict[str, float] = {}
+    for item in args.nominal:
+        name, eq, val = item.partition("=")
+        try:
+            m = float(val)
+        except ValueError:
+            m = math.nan
+        if not eq or not name or not m > 0.0:
+            print(f"error: --nominal {item!r}: expected SCENARIO=METRES (> 0)", file=sys.stderr)
+            return 2
+        nominal[name] = m
+    targets = T.Targets(args.target_p95, tuple(nominal.items()))
     scenarios = args.scenario or ["circle-noise"]
     sets = airframe_overrides(args) + list(args.set)
     try:
@@ -96,6 +139,7 @@ def main(args: argparse.Namespace) -> int:
             vehicle_preset=args.vehicle_preset,
         )
         cfgs = {sc: with_scenario(loaded.config, sc, sets) for sc in scenarios}
+        nominal_cfgs = {sc: with_scenario(loaded.config, sc, sets) for sc in nominal}
         only = [x for x in args.params.split(",") if x] if args.params else None
         space = T.search_space(loaded.config, only)
     except (ConfigError, ValueError, RuntimeError) as exc:
@@ -115,6 +159,8 @@ def main(args: argparse.Namespace) -> int:
         "vehicle_preset": args.vehicle_preset,
         "params": [p.name for p in space],
     }
+    if args.target_p95 is not None or nominal:  # older studies have neither key
+        setup["targets"] = {"p95": args.target_p95, "nominal": nominal}
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     start = {k: T.round_value(v) for k, v in T.start_point(loaded.config, space).items()}
     try:
@@ -142,25 +188,11 @@ def main(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 
-    def objective(trial: Any) -> float:
-        params = {
+    def propose(trial: Any) -> dict[str, float]:
+        return {
             p.name: T.round_value(trial.suggest_float(p.name, p.low, p.high, log=p.log))
             for p in space
         }
-        ev = T.evaluate(
-            cfgs,
-            params,
-            space,
-            args.runs,
-            seed=args.seed,
-            spread=args.spread,
-            fail_rmse=args.fail_rmse,
-            workers=args.workers,
-            scheduler=args.scheduler,
-        )
-        trial.set_user_attr("params_rounded", params)
-        trial.set_user_attr("scenarios", ev["scenarios"])
-        return ev["objective"]
 
     bar = tqdm(
         total=args.trials,
@@ -169,17 +201,40 @@ def main(args: argparse.Namespace) -> int:
         file=sys.stderr,
         disable=args.no_progress,
     )
-
-    def tick(st: Any, _trial: Any) -> None:
-        bar.update(1)
-        try:
-            bar.set_postfix(best=f"{st.best_value:.4g}")
-        except ValueError:
-            pass
-
     try:
-        study.optimize(objective, n_trials=args.trials, callbacks=[tick], catch=())
-    except RuntimeError as exc:
+        left = args.trials
+        while left > 0:
+            # A batch of proposals evaluated together (Optuna's ask-and-tell); TPE's constant
+            # liar keeps the proposals of one batch apart.
+            trials = [study.ask() for _ in range(min(args.batch, left))]
+            cands = [propose(t) for t in trials]
+            try:
+                evs = T.evaluate_many(
+                    cfgs,
+                    cands,
+                    space,
+                    args.runs,
+                    seed=args.seed,
+                    spread=args.spread,
+                    fail_rmse=args.fail_rmse,
+                    workers=args.workers,
+                    scheduler=args.scheduler,
+                    targets=targets,
+                    nominal_cfgs=nominal_cfgs,
+                )
+            except BaseException:
+                for t in trials:
+                    study.tell(t, state=optuna.trial.TrialState.FAIL)
+                raise
+            for t, c, ev in zip(trials, cands, evs):
+                t.set_user_attr("params_rounded", c)
+                t.set_user_attr("scenarios", ev["scenarios"])
+                t.set_user_attr("nominal", ev["nominal"])
+                study.tell(t, ev["objective"])
+            left -= len(trials)
+            bar.update(len(trials))
+            bar.set_postfix(best=f"{study.best_value:.4g}")
+    except (RuntimeError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     finally:
@@ -204,9 +259,12 @@ def main(args: argparse.Namespace) -> int:
         f"Tuned by `companion tune` on {when}; study {args.study!r} in {args.storage}.",
         f"command: {cmd}",
         f"objective: worst over {', '.join(scenarios)} of the Monte Carlo p95 steady RMSE over "
-        f"{args.runs} runs (+-{100 * args.spread:g} % model error + the scenario's noise) + "
-        f"{T.FAILURE_PENALTY_M:g} m per failed run (diverged, RMSE > {args.fail_rmse:g} m, slack, "
-        "tilt >= supervisor.tilt_abort_deg)",
+        f"{args.runs} runs (+-{100 * args.spread:g} % model error + the scenario's noise)"
+        + (f" / {args.target_p95:g} m" if args.target_p95 is not None else "")
+        + "".join(f", {sc}'s nominal steady RMSE / {m:g} m" for sc, m in nominal.items())
+        + f"; + {T.FAILURE_PENALTY_M:g} per failed run (diverged, RMSE > {args.fail_rmse:g} m, "
+        "slack, tilt >= supervisor.tilt_abort_deg)"
+        + ("; <= 1: every target met" if args.target_p95 is not None or nominal else ""),
         f"best: {best.value:.4g} (trial {best.number} of {len(study.trials)}, "
         f"{len(done)} complete); the input's values: {first.value:.4g} (trial {first.number})",
         *(
@@ -214,6 +272,11 @@ def main(args: argparse.Namespace) -> int:
             f" m, failures {v['failures']}/{v['runs']}"
             for sc, v in per.items()
             if v["p95_rmse_steady_m"] is not None and v["median_rmse_steady_m"] is not None
+        ),
+        *(
+            f"  {sc} nominal (no model error): steady RMSE {v['rmse_steady_m']:.4g} m"
+            + (", failed" if v["failed"] else "")
+            for sc, v in best.user_attrs.get("nominal", {}).items()
         ),
         f"seeds: Monte Carlo draws --seed {args.seed} (the same {args.runs} samples every trial), "
         f"{args.sampler} sampler seeded {args.seed} + trials already in the study",
@@ -256,6 +319,7 @@ def main(args: argparse.Namespace) -> int:
         "start_value": first.value,
         "best": best_params,
         "scenarios": per,
+        "nominal": best.user_attrs.get("nominal", {}),
         "out": str(out),
         "plot": str(plot),
     }

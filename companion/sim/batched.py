@@ -10,6 +10,10 @@ observers.py, anti-windup, target/feed-forward filters, cable-length filter, thr
 prefilter of companion/control/prefilter.py and its thrust-gain estimate ``method: calibrate``:
 the robust profile) and ``quad`` (companion/control/quad.py), the divergence checks of
 ``simulate`` and the metrics the Monte Carlo uses (companion/sim/metrics.py).
+Per run, besides the plant factors and the seed: the searched controller values of
+``TUNABLE`` (``params``: a tuner's candidates share one batch) and a scale on the scenario's noise
+(``noise_scale``: 0 flies a run noise-free, so the nominal case and the noisy Monte Carlo of one
+scenario share a batch too).
 Not covered: the rigid-body plant, mocap measurement, ``thrust_gain.method: rls`` and the slack
 (two-body) phase: a run whose cable tension goes negative with ``plant.slack_model`` is flagged
 ``needs_scalar`` so that the caller re-runs it on the scalar engine.
@@ -37,6 +41,26 @@ from companion.model.schedule import sag_factor_at
 from companion.reference import make_reference
 
 _TINY = 1e-9
+
+# Controller values that may differ per run (simulate_batch's ``params``): what companion tune
+# searches on this engine. Each is used only in element-wise arithmetic, so a per-run array gives
+# every run the arithmetic of its own scalar config.
+TUNABLE = (
+    "controller.gains.k_p",
+    "controller.gains.k_v",
+    "controller.gains.k_q",
+    "controller.gains.k_omega",
+    "controller.gains.k_f",
+    "controller.gains.k_fgamma",
+    "controller.observer.k_d1",
+    "controller.observer.k_d2",
+    "controller.prefilter.accel_noise",
+    "controller.prefilter.dist_noise",
+    "controller.quad.k1",
+    "controller.quad.k2",
+    "controller.quad.k_i",
+    "controller.quad.k_f",
+)
 
 
 def _pow2(a: np.ndarray) -> np.ndarray:
@@ -174,8 +198,10 @@ def _saturate(fx, fy, fz, lim):  # noqa: ANN001, ANN202 - arrays
 class _Observer:
     """companion.control.observers.FiniteTimeObserver on arrays."""
 
-    def __init__(self, oc, clamp: float, n: int) -> None:  # noqa: ANN001
-        self.k1, self.k2 = oc.k_d1, oc.k_d2
+    def __init__(self, oc, clamp: float, n: int, params: dict | None = None) -> None:  # noqa: ANN001
+        pr = params or {}
+        self.k1 = pr.get("controller.observer.k_d1", oc.k_d1)
+        self.k2 = pr.get("controller.observer.k_d2", oc.k_d2)
         self.bl, self.phi = oc.variant == "boundary-layer", oc.boundary_layer
         self.clamp = clamp
         self.alpha = 0.0 if oc.output_filter_hz <= 0 else 2.0 * math.pi * oc.output_filter_hz
@@ -226,12 +252,28 @@ class _Prefilter:
     """companion.control.prefilter.LoadStateFilter on arrays, with its thrust-gain mode
     (``thrust_gain.method: calibrate``); the gains are the scalar filter's own."""
 
-    def __init__(self, cfg, h: float, tg, n: int) -> None:  # noqa: ANN001
+    def __init__(self, cfg, h: float, tg, n: int, params: dict | None = None) -> None:  # noqa: ANN001
         from companion.control.prefilter import LoadStateFilter
 
         self.cfg = cfg
         self._ref = LoadStateFilter(cfg, h, tg)
         self.tg = self._ref.tg
+        # Per-run noise figures: one scalar filter per distinct pair, its gains gathered per run.
+        pr = params or {}
+        an = pr.get("controller.prefilter.accel_noise")
+        dn = pr.get("controller.prefilter.dist_noise")
+        self._refs: list | None = None
+        if an is not None or dn is not None:
+            an = np.broadcast_to(cfg.accel_noise if an is None else an, (n,))
+            dn = np.broadcast_to(cfg.dist_noise if dn is None else dn, (n,))
+            pairs = sorted(set(zip(an.tolist(), dn.tolist())))
+            where = {pq: i for i, pq in enumerate(pairs)}
+            self._idx = np.array([where[pq] for pq in zip(an.tolist(), dn.tolist())])
+            self._refs = [
+                LoadStateFilter(cfg.model_copy(update={"accel_noise": a, "dist_noise": d}), h, tg)
+                for a, d in pairs
+            ]
+        self._gains: dict = {}
         self.cos2 = self._ref.cos2
         z = np.zeros(n)
         self.p = self.v = self.d = self.j = self.u = self.r = (z, z, z)
@@ -250,6 +292,22 @@ class _Prefilter:
         if r is not None:
             self.r = r
 
+    def _gain(self, h: float, with_v: bool):  # noqa: ANN202
+        """The scalar filter's gain rows; with per-run noise figures each entry is an (N,) array
+        of the runs' own scalar gains."""
+        if self._refs is None:
+            return self._ref.gain(h, with_v)
+        key = (h, with_v)
+        g = self._gains.get(key)
+        if g is None:
+            per = [r.gain(h, with_v) for r in self._refs]
+            g = tuple(
+                tuple(np.array([p[i][j] for p in per])[self._idx] for j in range(len(row)))
+                for i, row in enumerate(per[0])
+            )
+            self._gains[key] = g
+        return g
+
     def _predict_correct(self, z_p, z_v, h: float, a):  # noqa: ANN001, ANN202
         p, v, d, j = self.p, self.v, self.d, self.j
         hh, hhh = 0.5 * h * h, h * h * h / 6.0
@@ -258,14 +316,14 @@ class _Prefilter:
         dp = tuple(d[i] + h * j[i] for i in range(3))
         r = tuple(z_p[i] - P[i] for i in range(3))
         if z_v is not None:
-            (k0, c0), (k1, c1), (k2, c2), (k3, c3) = self._ref.gain(h, True)
+            (k0, c0), (k1, c1), (k2, c2), (k3, c3) = self._gain(h, True)
             s = tuple(z_v[i] - V[i] for i in range(3))
             pc = tuple(P[i] + k0 * r[i] + c0 * s[i] for i in range(3))
             vc = tuple(V[i] + k1 * r[i] + c1 * s[i] for i in range(3))
             kd = tuple(k2 * r[i] + c2 * s[i] for i in range(3))
             kj = tuple(k3 * r[i] + c3 * s[i] for i in range(3))
         else:
-            (k0,), (k1,), (k2,), (k3,) = self._ref.gain(h, False)
+            (k0,), (k1,), (k2,), (k3,) = self._gain(h, False)
             pc = tuple(P[i] + k0 * r[i] for i in range(3))
             vc = tuple(V[i] + k1 * r[i] for i in range(3))
             kd = tuple(k2 * r[i] for i in range(3))
@@ -340,16 +398,26 @@ class _Proposed:
     """companion.control.proposed.CompositeBackstepping on arrays (prefilter and thrust gain
     ``calibrate`` included, not ``rls``)."""
 
-    def __init__(self, cfg: Config, observers: bool, n: int) -> None:
+    def __init__(self, cfg: Config, observers: bool, n: int, params: dict | None = None) -> None:
         v, c, gn = cfg.vehicle, cfg.controller, cfg.controller.gains
+        pr = params or {}
         self.observers = observers and c.observer.enabled
         self.m_Q, self.g = v.quad_mass, v.gravity
         self.l0 = v.cable_length
         self.l = v.cable_length
         self.a_l = 2.0 * math.pi * c.cable_length_filter_hz
         self.m_A0 = v.quad_mass + v.load_mass
-        self.k_p, self.k_v, self.k_q, self.k_w = gn.k_p, gn.k_v, gn.k_q, gn.k_omega
-        self.k_f, self.k_fg = gn.k_f, gn.k_fgamma
+
+        def gain(name: str) -> float | np.ndarray:
+            return pr.get(f"controller.gains.{name}", getattr(gn, name))
+
+        self.k_p, self.k_v, self.k_q, self.k_w = (
+            gain("k_p"),
+            gain("k_v"),
+            gain("k_q"),
+            gain("k_omega"),
+        )
+        self.k_f, self.k_fg = gain("k_f"), gain("k_fgamma")
         self.eps_t = c.epsilon_t
         self.limits = cfg.limits
         self.project = c.project_thrust
@@ -364,12 +432,12 @@ class _Proposed:
         )
         self.a_ff = 2.0 * math.pi * c.feedforward_filter_hz
         self.scale4 = c.thrust_gain.scale_loop4
-        self.do_F = _Observer(c.observer, c.observer.max_force / self.m_A0, n)
-        self.do_M = _Observer(c.observer, c.observer.max_moment, n)
+        self.do_F = _Observer(c.observer, c.observer.max_force / self.m_A0, n, pr)
+        self.do_M = _Observer(c.observer, c.observer.max_moment, n, pr)
         self.hold = None
         pf, tg = c.prefilter, c.thrust_gain
         h = 1.0 / cfg.sim.control_rate
-        self.pf = _Prefilter(pf, h, tg if self.observers else None, n) if pf.enabled else None
+        self.pf = _Prefilter(pf, h, tg if self.observers else None, n, pr) if pf.enabled else None
         self.pf_v = pf.use_velocity
         self.pf_d = pf.disturbance_feed and self.pf is not None
         self.tg = tg.enabled and self.pf_d and self.observers
@@ -560,9 +628,11 @@ def _rotate(v, w, h: float):  # noqa: ANN001, ANN202
 class _Quad:
     """companion.control.quad.QuadBaseline on arrays."""
 
-    def __init__(self, cfg: Config) -> None:
-        g = cfg.controller.quad
-        self.k1, self.k2, self.ki, self.kf = g.k1, g.k2, g.k_i, g.k_f
+    def __init__(self, cfg: Config, params: dict | None = None) -> None:
+        g, pr = cfg.controller.quad, params or {}
+        self.k1, self.k2, self.ki, self.kf = (
+            pr.get(f"controller.quad.{k}", getattr(g, k)) for k in ("k1", "k2", "k_i", "k_f")
+        )
         self.m = cfg.vehicle.quad_mass + cfg.vehicle.load_mass
         self.l = cfg.vehicle.cable_length
         self.g = cfg.vehicle.gravity
@@ -808,11 +878,16 @@ def simulate_batch(
     seeds: list[int] | np.ndarray,
     factors: dict[str, np.ndarray] | None = None,
     record: bool = False,
+    params: dict[str, np.ndarray] | None = None,
+    noise_scale: np.ndarray | None = None,
 ) -> BatchResult:
-    """``len(seeds)`` runs of ``cfg.scenario``; run i has noise/turbulence seed ``seeds[i]`` and
+    """``len(seeds)`` runs of ``cfg.scenario``; run i has noise/turbulence seed ``seeds[i]``,
     truth-plant factors ``factors[name][i]`` (names of companion.sim.montecarlo.FACTORS, each
-    multiplying the configured plant value; missing = 1). Raises ValueError if
-    ``unsupported(cfg)``."""
+    multiplying the configured plant value; missing = 1), the controller values
+    ``params[key][i]`` (keys of ``TUNABLE``; missing = the config's) and the scenario's noise
+    times ``noise_scale[i]`` (missing = 1; 0 = no noise, as a scenario without it). Per run the
+    results are the scalar engine's for ``cfg`` with that run's values. Raises ValueError if
+    ``unsupported(cfg)`` or on a bad key or shape."""
     import time
 
     why = unsupported(cfg)
@@ -823,20 +898,36 @@ def simulate_batch(
     f = {k: np.ones(N) for k in ("load_mass", "cable_length", "quad_mass", "thrust_scale")}
     for k, v in (factors or {}).items():
         f[k] = np.asarray(v, dtype=float)
+    pr = {}
+    for k, v in (params or {}).items():
+        if k not in TUNABLE:
+            raise ValueError(f"params: {k} cannot vary per run (one of {', '.join(TUNABLE)})")
+        a = np.asarray(v, dtype=float)
+        if a.shape != (N,):
+            raise ValueError(f"params: {k} has shape {a.shape}, expected ({N},)")
+        pr[k] = a
     sc = cfg.scenario
     h = 1.0 / cfg.sim.control_rate
     n_steps = int(round(sc.duration / h))
-    sig_p, sig_v = sc.noise.sigma_p, sc.noise.sigma_v
-    noisy = sig_p > 0.0 or sig_v > 0.0
+    ns = np.ones(N) if noise_scale is None else np.asarray(noise_scale, dtype=float)
+    if ns.shape != (N,) or not np.all(np.isfinite(ns) & (ns >= 0.0)):
+        raise ValueError(f"noise_scale: expected {N} finite values >= 0")
+    sig_p, sig_v = sc.noise.sigma_p * ns, sc.noise.sigma_v * ns
+    with_noise = (sig_p > 0.0) | (sig_v > 0.0)
+    noisy = bool(with_noise.any())
     t0 = time.perf_counter()
-    G = np.stack([draw_noise(int(s), n_steps) for s in seeds], axis=2) if noisy else None
+    G = None
+    if noisy:
+        G = np.zeros((n_steps, 6, N))
+        for i in np.flatnonzero(with_noise):
+            G[:, :, i] = draw_noise(int(seeds[i]), n_steps)
     ref = make_reference(sc.reference)
     plant = _Plant(cfg, f, seeds)
     ic = sc.initial
     p0 = ic.p_L if ic.p_L is not None else ref.sample(0.0).p
     plant.reset(p0, ic.v_L, ic.q)
     kind = cfg.controller.type
-    ctrl = _Quad(cfg) if kind == "quad" else _Proposed(cfg, kind == "proposed", N)
+    ctrl = _Quad(cfg, pr) if kind == "quad" else _Proposed(cfg, kind == "proposed", N, pr)
 
     alive = np.ones(N, dtype=bool)
     diverged = np.zeros(N, dtype=bool)
@@ -855,10 +946,12 @@ def simulate_batch(
             pq, vq = plant.p_Q(), plant.v_Q()
             if noisy:
                 g = G[k]
-                p_m = tuple(p_L[i] + sig_p * g[i] for i in range(3))
-                v_m = tuple(v_L[i] + sig_v * g[3 + i] for i in range(3))
-                pq = tuple(pq[i] + p_m[i] - p_L[i] for i in range(3))
-                vq = tuple(vq[i] + v_m[i] - v_L[i] for i in range(3))
+                # Noise-free runs keep the true values exactly, as the scalar engine does.
+                w = with_noise
+                p_m = tuple(np.where(w, p_L[i] + sig_p * g[i], p_L[i]) for i in range(3))
+                v_m = tuple(np.where(w, v_L[i] + sig_v * g[3 + i], v_L[i]) for i in range(3))
+                pq = tuple(np.where(w, pq[i] + p_m[i] - p_L[i], pq[i]) for i in range(3))
+                vq = tuple(np.where(w, vq[i] + v_m[i] - v_L[i], vq[i]) for i in range(3))
             else:
                 p_m, v_m = p_L, v_L
             s = {

@@ -76,14 +76,43 @@ def apply_sample(cfg: Config, s: Sample) -> Config:
     return Config.model_validate(data)
 
 
-def run_one(item: tuple[dict[str, Any], dict[str, Any], float]) -> dict[str, Any]:
-    """Worker: one closed-loop run of a sample (top-level, picklable, spawn-safe)."""
+@dataclass(frozen=True)
+class Job:
+    """One run of a batch: a sample, the controller values it flies (keys of
+    companion.sim.batched.TUNABLE; empty = the config's) and a scale on the scenario's noise
+    (0 = noise-free). A tuner's candidates and a scenario's nominal run share one batch so."""
+
+    sample: Sample
+    params: tuple[tuple[str, float], ...] = ()
+    noise_scale: float = 1.0
+
+
+def job_config(cfg_data: dict[str, Any], params: dict[str, float], noise_scale: float) -> Config:
+    """The config a job's run flies on the scalar engine (before the sample's plant errors)."""
+    if not params and noise_scale == 1.0:
+        return Config.model_validate(cfg_data)
+    from companion.config import apply_overrides
+
+    sets = [f"{k}={v!r}" for k, v in params.items()]
+    if noise_scale != 1.0:
+        n = cfg_data["scenario"]["noise"]
+        sets += [
+            f"scenario.noise.sigma_p={n['sigma_p'] * noise_scale!r}",
+            f"scenario.noise.sigma_v={n['sigma_v'] * noise_scale!r}",
+        ]
+    return Config.model_validate(apply_overrides(cfg_data, sets))
+
+
+def run_one(item: tuple[Any, ...]) -> dict[str, Any]:
+    """Worker: one closed-loop run of a sample (top-level, picklable, spawn-safe); ``item`` is
+    ``(cfg_data, sample_data, fail_rmse[, params, noise_scale])``."""
     from companion.sim.metrics import compute_metrics
     from companion.sim.offline import simulate
 
-    cfg_data, sample_data, fail_rmse = item
+    cfg_data, sample_data, fail_rmse = item[:3]
+    params, noise_scale = (item[3], item[4]) if len(item) > 3 else ({}, 1.0)
     s = Sample(**sample_data)
-    cfg = apply_sample(Config.model_validate(cfg_data), s)
+    cfg = apply_sample(job_config(cfg_data, params, noise_scale), s)
     try:
         res = simulate(cfg, seed=s.seed)
         m = compute_metrics(res, steady_after=cfg.scenario.steady_after)
@@ -134,29 +163,50 @@ def _outcome(s: Sample, m: dict[str, Any], fail_rmse: float) -> dict[str, Any]:
     }
 
 
-def run_batch(item: tuple[dict[str, Any], list[dict[str, Any]], float]) -> dict[str, Any]:
+def run_batch(item: tuple[Any, ...]) -> dict[str, Any]:
     """Worker: a chunk of samples on the batched engine (top-level, picklable, spawn-safe);
-    runs it cannot finish (slack cable) are re-run here with ``run_one``. Returns
-    ``{"results": [...], "max_rss_kb": peak RSS of this process, "scalar_reruns": n}``."""
+    runs it cannot finish (slack cable) are re-run here with ``run_one``. ``item`` is
+    ``(cfg_data, sample_data, fail_rmse[, params, noise_scales])`` with ``params`` a dict per
+    sample. Returns ``{"results": [...], "max_rss_kb": peak RSS of this process,
+    "scalar_reruns": n}``."""
     import resource
 
     from companion.sim.batched import simulate_batch
 
-    cfg_data, sample_data, fail_rmse = item
+    cfg_data, sample_data, fail_rmse = item[:3]
+    n = len(sample_data)
+    per_params = item[3] if len(item) > 3 else [{}] * n
+    scales = item[4] if len(item) > 4 else [1.0] * n
     cfg = Config.model_validate(cfg_data)
     ss = [Sample(**d) for d in sample_data]
     fac = {k: np.array([getattr(s, k) for s in ss]) for k in FACTORS}
+    keys = sorted({k for d in per_params for k in d})
+    cur = cfg.model_dump()
+
+    def own(key: str) -> float:
+        node: Any = cur
+        for part in key.split("."):
+            node = node[part]
+        return float(node)
+
+    arrays = {k: np.array([d.get(k, own(k)) for d in per_params]) for k in keys}
+
+    def scalar(i: int) -> dict[str, Any]:
+        return run_one((cfg_data, sample_data[i], fail_rmse, per_params[i], scales[i]))
+
     try:
-        b = simulate_batch(cfg, [s.seed for s in ss], fac)
+        b = simulate_batch(
+            cfg, [s.seed for s in ss], fac, params=arrays, noise_scale=np.array(scales)
+        )
     except Exception:  # noqa: BLE001 - the chunk falls back to the reference engine
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-        out = [run_one((cfg_data, d, fail_rmse)) for d in sample_data]
+        out = [scalar(i) for i in range(n)]
         return {"results": out, "max_rss_kb": int(rss), "scalar_reruns": len(out)}
     wall = b.wall_time_s / max(len(ss), 1)
     out, reruns = [], 0
     for i, s in enumerate(ss):
         if b.needs_scalar[i]:
-            out.append(run_one((cfg_data, asdict(s), fail_rmse)))
+            out.append(scalar(i))
             reruns += 1
             continue
         mt = float(b.min_tension_n[i])
@@ -193,15 +243,32 @@ def run_montecarlo(
     ignored); results in sample order. A tqdm bar goes to stderr when ``progress``. ``engine``
     as ``choose_engine``; ``stats`` (if given) receives the engine used, why not batched, and for
     batched the peak worker RSS and the scalar re-runs."""
+    jobs = [Job(s) for s in draw_samples(runs, seed, spread)]
+    return run_jobs(cfg, jobs, workers, fail_rmse, progress, scheduler, engine, stats)
+
+
+def run_jobs(
+    cfg: Config,
+    jobs: list[Job],
+    workers: int = 1,
+    fail_rmse: float = FAIL_RMSE_M,
+    progress: bool = False,
+    scheduler: str | None = None,
+    engine: str = "batched",
+    stats: dict[str, Any] | None = None,
+) -> list[dict[str, Any]]:
+    """``run_montecarlo`` on explicit jobs (samples with their own controller values and noise
+    scale); results in job order."""
     from tqdm import tqdm
 
     used, why = choose_engine(cfg, engine)
     if stats is not None:
         stats.update(engine=used, batched_unsupported=why)
     data = cfg.model_dump()
-    samples = draw_samples(runs, seed, spread)
+    runs = len(jobs)
     out: list[dict[str, Any] | None] = [None] * runs
     bar = tqdm(total=runs, desc="montecarlo", unit="run", file=sys.stderr, disable=not progress)
+    plain = all(not j.params and j.noise_scale == 1.0 for j in jobs)
     if used == "batched":
         if scheduler:  # every worker of the cluster gets chunks
             from companion.sim.cluster import n_workers
@@ -210,7 +277,20 @@ def run_montecarlo(
         n_chunks = max(workers, math.ceil(runs / MAX_CHUNK))
         bounds = np.linspace(0, runs, min(n_chunks, runs) + 1).round().astype(int)
         chunks = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-        items = [(data, [asdict(s) for s in samples[a:b]], fail_rmse) for a, b in chunks]
+
+        def item(a: int, b: int) -> tuple[Any, ...]:
+            ss = [asdict(j.sample) for j in jobs[a:b]]
+            if plain:
+                return (data, ss, fail_rmse)
+            return (
+                data,
+                ss,
+                fail_rmse,
+                [dict(j.params) for j in jobs[a:b]],
+                [j.noise_scale for j in jobs[a:b]],
+            )
+
+        items = [item(a, b) for a, b in chunks]
         rss, reruns = 0, 0
 
         def take(j: int, r: dict[str, Any]) -> None:
@@ -241,22 +321,27 @@ def run_montecarlo(
         if stats is not None:
             stats.update(max_worker_rss_mb=rss / 1024.0, scalar_reruns=reruns)
         return [r for r in out if r is not None]
-    items = [(data, asdict(s), fail_rmse) for s in samples]
+    items1 = [
+        (data, asdict(j.sample), fail_rmse)
+        if plain
+        else (data, asdict(j.sample), fail_rmse, dict(j.params), j.noise_scale)
+        for j in jobs
+    ]
     try:
         if scheduler:
             from companion.sim.cluster import map_unordered
 
-            for i, r in map_unordered(run_one, items, scheduler):
+            for i, r in map_unordered(run_one, items1, scheduler):
                 out[i] = r
                 bar.update(1)
         elif workers <= 1:
-            for i, it in enumerate(items):
+            for i, it in enumerate(items1):
                 out[i] = run_one(it)
                 bar.update(1)
         else:
             ctx = mp.get_context("spawn")
             with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
-                futs = {ex.submit(run_one, it): i for i, it in enumerate(items)}
+                futs = {ex.submit(run_one, it): i for i, it in enumerate(items1)}
                 for f in as_completed(futs):
                     out[futs[f]] = f.result()
                     bar.update(1)

@@ -18,8 +18,17 @@ The pure parts of ``companion tune`` (the Optuna driver is companion/commands/tu
   ``fail_rmse``, slack cable) or when its tilt reached ``supervisor.tilt_abort_deg`` (the runtime
   supervisor would have handed back). One failure outweighs any RMSE gain. Over several scenarios
   the objective is the worst scenario's.
-* :func:`evaluate`: a candidate's objective on the same ``runs`` samples (same seed) for every
-  trial: common random numbers, so trials are compared on identical model errors and noise.
+* :class:`Targets`: with a p95 target and nominal-run targets (``--target-p95``, ``--nominal``)
+  every term is divided by its target, so an objective <= 1 means every target is met (plus the
+  failure penalty, 1 per failed run, as before). A nominal run is the scenario flown once with
+  the plant as configured (no model error) and the scenario's own noise (none for ``circle``:
+  paper case 2).
+* :func:`evaluate_many`: candidates on the same ``runs`` samples (same seed) for every trial:
+  common random numbers, so trials are compared on identical model errors and noise. On the
+  batched engine all candidates of a call, and the nominal runs of scenarios that differ from a
+  Monte Carlo scenario only in their noise, share one batch per scenario (per-run controller
+  values, companion.sim.batched.TUNABLE): a batch's cost is mostly per step, not per run, so
+  eight candidates cost about twice one. :func:`evaluate` is one candidate.
 * :func:`tuned_yaml`: the input file's text with the tuned values put in place (comments and
   layout kept) under a provenance header.
 """
@@ -35,7 +44,15 @@ from typing import Any
 import yaml
 
 from companion.config import Config, apply_overrides
-from companion.sim.montecarlo import FAIL_RMSE_M, run_montecarlo, summarize
+from companion.sim.montecarlo import (
+    FAIL_RMSE_M,
+    Job,
+    Sample,
+    choose_engine,
+    draw_samples,
+    run_jobs,
+    summarize,
+)
 
 FAILURE_PENALTY_M = 1.0
 NO_FINITE_RUN_M = 10.0
@@ -137,10 +154,23 @@ def apply_params(cfg: Config, params: dict[str, float], space: list[Param]) -> C
     return Config.model_validate(apply_overrides(cfg.model_dump(), overrides(params, space)))
 
 
+@dataclass(frozen=True)
+class Targets:
+    """What the objective is measured against (module docstring): ``p95`` (m) divides every
+    Monte Carlo scenario's p95, ``nominal`` maps scenario names to the steady RMSE (m) their
+    nominal run must reach. Empty: the objective is in metres, as without targets."""
+
+    p95: float | None = None
+    nominal: tuple[tuple[str, float], ...] = ()
+
+
 def score(
-    results: list[dict[str, Any]], cfg: Config, fail_rmse: float = FAIL_RMSE_M
+    results: list[dict[str, Any]],
+    cfg: Config,
+    fail_rmse: float = FAIL_RMSE_M,
+    target: float | None = None,
 ) -> dict[str, Any]:
-    """Objective of one batch (module docstring) with its parts."""
+    """Objective of one batch (module docstring) with its parts; ``target`` divides the p95."""
     s = summarize(results, fail_rmse)
     abort = cfg.supervisor.tilt_abort_deg
     tilt = [r.get("max_tilt_deg", math.nan) for r in results]
@@ -150,13 +180,141 @@ def score(
     p95v = NO_FINITE_RUN_M if p95 is None else p95
     reasons = dict(s["failure_reasons"], abort=sum(aborts))
     return {
-        "objective": p95v + FAILURE_PENALTY_M * failed,
+        "objective": p95v / (target or 1.0) + FAILURE_PENALTY_M * failed,
         "p95_rmse_steady_m": p95,
         "median_rmse_steady_m": s["median_rmse_steady_m"],
         "failures": failed,
         "failure_reasons": reasons,
         "runs": len(results),
     }
+
+
+def nominal_score(result: dict[str, Any], cfg: Config, target: float | None) -> dict[str, Any]:
+    """The nominal run's term: its steady RMSE over ``target`` (10 m when not finite) plus the
+    failure penalty when it failed (as :func:`score` judges a run)."""
+    rmse = result["rmse_steady_m"]
+    tilt = result.get("max_tilt_deg", math.nan)
+    failed = bool(result["failed"]) or (
+        math.isfinite(tilt) and tilt >= cfg.supervisor.tilt_abort_deg
+    )
+    v = rmse if isinstance(rmse, float) and math.isfinite(rmse) else NO_FINITE_RUN_M
+    return {
+        "objective": v / (target or 1.0) + FAILURE_PENALTY_M * failed,
+        "rmse_steady_m": rmse,
+        "target_m": target,
+        "failed": failed,
+        "reasons": result.get("reasons", []),
+    }
+
+
+def _group_key(cfg: Config) -> str:
+    """Configs with equal keys differ at most in the scenario's name and noise: one batch."""
+    d = cfg.model_dump()
+    d["scenario"].pop("name", None)
+    d["scenario"].pop("noise", None)
+    return repr(d)
+
+
+def _noise_ratio(base: Config, other: Config) -> float | None:
+    """The ``noise_scale`` that turns ``base``'s scenario noise into ``other``'s, if one does."""
+    b, o = base.scenario.noise, other.scenario.noise
+    if o.sigma_p == 0.0 and o.sigma_v == 0.0:
+        return 0.0
+    for bs, os_ in ((b.sigma_p, o.sigma_p), (b.sigma_v, o.sigma_v)):
+        if bs == 0.0 and os_ != 0.0:
+            return None
+    r = [os_ / bs for bs, os_ in ((b.sigma_p, o.sigma_p), (b.sigma_v, o.sigma_v)) if bs > 0.0]
+    return r[0] if all(abs(x - r[0]) <= 1e-12 * abs(r[0]) for x in r) else None
+
+
+def evaluate_many(
+    cfgs: dict[str, Config],
+    candidates: list[dict[str, float]],
+    space: list[Param],
+    runs: int,
+    seed: int = 0,
+    spread: float = 0.3,
+    fail_rmse: float = FAIL_RMSE_M,
+    workers: int = 1,
+    scheduler: str | None = None,
+    targets: Targets = Targets(),
+    nominal_cfgs: dict[str, Config] | None = None,
+) -> list[dict[str, Any]]:
+    """Every candidate on every Monte Carlo scenario (``{name: config with that scenario}``)
+    and on the nominal run of every scenario of ``targets.nominal`` (``nominal_cfgs`` holds
+    their configs); per candidate the worst term as ``objective``, each scenario's
+    :func:`score` and each nominal run's :func:`nominal_score`."""
+    nominal_cfgs = nominal_cfgs or {}
+    nom_t = dict(targets.nominal)
+    missing = [n for n in nom_t if n not in nominal_cfgs]
+    if missing:
+        raise ValueError(f"nominal scenario(s) without a config: {', '.join(missing)}")
+    samples = draw_samples(runs, seed, spread)
+    # Nominal: the plant as configured; the seed only matters for turbulence.
+    nominal_sample = Sample(-1, seed, 1.0, 1.0, 1.0, 1.0)
+    by_key = {p.key: p for p in space}
+    cand_params = [
+        tuple((p.key, float(c[p.name])) for p in space if p.name in c) for c in candidates
+    ]
+    # Groups of (base config, [(what, candidate, job)]); what = ("mc"|"nominal", scenario name).
+    groups: list[tuple[Config, list[tuple[tuple[str, str], int, Job]]]] = []
+    index: dict[str, int] = {}
+
+    def batched_ok(cfg: Config) -> bool:
+        from companion.sim.batched import TUNABLE
+
+        used, _ = choose_engine(cfg, "batched")
+        return used == "batched" and all(k in TUNABLE for k in by_key)
+
+    def add(what: tuple[str, str], cfg: Config, sample: Sample) -> None:
+        key = _group_key(cfg) if batched_ok(cfg) else f"scalar:{what}"
+        gi = index.get(key)
+        scale: float | None = 1.0
+        if gi is not None:
+            scale = _noise_ratio(groups[gi][0], cfg)
+        if gi is None or scale is None:
+            if scale is None:  # same plant and controller, noise not a multiple: own batch
+                key = f"{key}#{what}"
+            index[key] = gi = len(groups)
+            groups.append((cfg, []))
+            scale = 1.0
+        for ci, prm in enumerate(cand_params):
+            groups[gi][1].append((what, ci, Job(sample, prm, scale)))
+
+    for name, cfg in cfgs.items():
+        for smp in samples:
+            add(("mc", name), cfg, smp)
+    for name in nom_t:
+        add(("nominal", name), nominal_cfgs[name], nominal_sample)
+
+    per: list[dict[str, dict[str, list[dict[str, Any]]]]] = [
+        {"mc": {}, "nominal": {}} for _ in candidates
+    ]
+    for base, entries in groups:
+        res = run_jobs(
+            base,
+            [j for _, _, j in entries],
+            workers=workers,
+            fail_rmse=fail_rmse,
+            scheduler=scheduler,
+        )
+        for (what, ci, _), r in zip(entries, res):
+            per[ci][what[0]].setdefault(what[1], []).append(r)
+    out = []
+    for ci, c in enumerate(candidates):
+        sc = {
+            n: score(per[ci]["mc"][n], apply_params(cfgs[n], c, space), fail_rmse, targets.p95)
+            for n in cfgs
+        }
+        nom = {
+            n: nominal_score(
+                per[ci]["nominal"][n][0], apply_params(nominal_cfgs[n], c, space), nom_t[n]
+            )
+            for n in nom_t
+        }
+        terms = [v["objective"] for v in sc.values()] + [v["objective"] for v in nom.values()]
+        out.append({"objective": max(terms), "scenarios": sc, "nominal": nom})
+    return out
 
 
 def evaluate(
@@ -169,24 +327,23 @@ def evaluate(
     fail_rmse: float = FAIL_RMSE_M,
     workers: int = 1,
     scheduler: str | None = None,
+    targets: Targets = Targets(),
+    nominal_cfgs: dict[str, Config] | None = None,
 ) -> dict[str, Any]:
-    """A candidate on every scenario (``{name: config with that scenario}``): the worst
-    scenario's :func:`score` as ``objective``, and each scenario's parts."""
-    per: dict[str, dict[str, Any]] = {}
-    for name, cfg in cfgs.items():
-        c = apply_params(cfg, params, space)
-        res = run_montecarlo(
-            c,
-            runs,
-            workers=workers,
-            seed=seed,
-            spread=spread,
-            fail_rmse=fail_rmse,
-            progress=False,
-            scheduler=scheduler,
-        )
-        per[name] = score(res, c, fail_rmse)
-    return {"objective": max(v["objective"] for v in per.values()), "scenarios": per}
+    """One candidate: :func:`evaluate_many` of ``[params]``."""
+    return evaluate_many(
+        cfgs,
+        [params],
+        space,
+        runs,
+        seed=seed,
+        spread=spread,
+        fail_rmse=fail_rmse,
+        workers=workers,
+        scheduler=scheduler,
+        targets=targets,
+        nominal_cfgs=nominal_cfgs,
+    )[0]
 
 
 def _fmt(x: float) -> str:
