@@ -18,7 +18,13 @@
    beside the scalar process pool, both on ``--mc-workers`` (2) processes, same run: wall times,
    peak worker RSS, and the agreement check (per-run steady RMSE and outcome, scalar vs batched).
 
+6. ``--tune-batch`` (alone): what ``companion tune`` pays per trial: ``--tb-candidates`` (8)
+   candidates x ``--tb-runs`` (200) circle-noise runs + each one's nominal circle in one batch
+   per worker (companion.sim.tune.evaluate_many) beside the same candidates one batch each
+   (``--batch 1``), same run: wall time per trial and the objectives' agreement.
+
     python tools/bench.py [--calls N] [--json] [--latency] [--plants]
+    python tools/bench.py --tune-batch [--tb-candidates 8] [--tb-runs 200] [--mc-workers 2]
     python tools/bench.py --montecarlo [--mc-runs 1000] [--mc-scalar-runs N] [--mc-workers 2]
         [--mc-config robust]
 """
@@ -121,7 +127,14 @@ def main() -> int:
     )
     ap.add_argument("--mc-workers", type=int, default=2)
     ap.add_argument("--mc-config", default="robust")
+    ap.add_argument("--tune-batch", action="store_true", help="only tune's candidate batching")
+    ap.add_argument("--tb-candidates", type=int, default=8)
+    ap.add_argument("--tb-runs", type=int, default=200)
     args = ap.parse_args()
+    if args.tune_batch:
+        rep = tune_batch_section(args.tb_candidates, args.tb_runs, args.mc_workers)
+        print(json.dumps(rep, indent=1) if args.json else format_tune_batch(rep))
+        return 0
     if args.montecarlo:
         rep = montecarlo_section(
             args.mc_config, args.mc_runs, args.mc_scalar_runs or args.mc_runs, args.mc_workers
@@ -318,6 +331,57 @@ def montecarlo_section(config: str, runs: int, scalar_runs: int, workers: int) -
             "failures_batched": sum(r["failed"] for r in same),
         },
     }
+
+
+def tune_batch_section(candidates: int, runs: int, workers: int) -> dict:
+    """companion tune's evaluation of ``candidates`` trials: one shared batch vs one each."""
+    import random
+
+    from companion.sim import tune as T
+
+    base = load_config("robust").config
+    cfgs = {"circle-noise": with_scenario(base, "circle-noise")}
+    nominal = {"circle": with_scenario(base, "circle")}
+    targets = T.Targets(0.1, (("circle", 0.03),))
+    space = T.search_space(base)
+    rng = random.Random(0)  # candidates near the profile, as a search's later trials are
+    start = T.start_point(base, space)
+    cands = [start] + [
+        {k: T.round_value(v * rng.uniform(0.8, 1.25)) for k, v in start.items()}
+        for _ in range(candidates - 1)
+    ]
+    kw = {"seed": 1, "workers": workers, "targets": targets, "nominal_cfgs": nominal}
+    t0 = time.perf_counter()
+    shared = T.evaluate_many(cfgs, cands, space, runs, **kw)
+    wall_shared = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    alone = [T.evaluate(cfgs, c, space, runs, **kw) for c in cands]
+    wall_alone = time.perf_counter() - t0
+    diff = max(abs(a["objective"] - b["objective"]) for a, b in zip(shared, alone))
+    return {
+        "candidates": candidates,
+        "runs_per_candidate": runs + 1,
+        "workers": workers,
+        "cpus": os.cpu_count(),
+        "shared_batch_s_per_trial": wall_shared / candidates,
+        "one_batch_each_s_per_trial": wall_alone / candidates,
+        "speedup": wall_alone / wall_shared,
+        "max_abs_objective_difference": diff,
+    }
+
+
+def format_tune_batch(r: dict) -> str:
+    return "\n".join(
+        [
+            f"companion tune, {r['candidates']} robust-profile candidates x "
+            f"{r['runs_per_candidate']} runs (circle-noise Monte Carlo + nominal circle), "
+            f"{r['workers']} workers ({r['cpus']} CPUs):",
+            f"  one shared batch   {r['shared_batch_s_per_trial']:6.2f} s per trial",
+            f"  one batch each     {r['one_batch_each_s_per_trial']:6.2f} s per trial",
+            f"  speed-up {r['speedup']:.1f}x, max |objective difference| "
+            f"{r['max_abs_objective_difference']:.1e}",
+        ]
+    )
 
 
 def format_montecarlo(r: dict) -> str:
