@@ -104,7 +104,10 @@ class Blended:
         self.start, self.target, self.T = start, target, blend_s
 
     def sample(self, t: float) -> RefPoint:
-        r = self.target.sample(t)
+        return self.blend(t, self.target.sample(t))
+
+    def blend(self, t: float, r: RefPoint) -> RefPoint:
+        """The blended point at ``t`` given the target's point ``r`` at ``t``."""
         if self.T <= 0.0 or t >= self.T:
             return r
         w, dw, ddw = _quintic(t / self.T)

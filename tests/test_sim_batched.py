@@ -220,3 +220,24 @@ def test_per_run_controller_values_and_noise_scale_match_scalar_configs() -> Non
         simulate_batch(cfg, [1, 2], params={"controller.gains.k_p": np.array([1.0])})
     with pytest.raises(ValueError, match="noise_scale"):
         simulate_batch(cfg, [1], noise_scale=np.array([-1.0]))
+
+
+def test_engage_blend_matches_scalar() -> None:
+    cfg = _cfg("robust", "circle-noise", 2.0, ["sim.engage_blend_s=1.5"])
+    assert _compare(cfg, 3, 5) <= 1e-9
+
+
+def test_engage_blend_softens_the_start_and_errors_stay_against_the_trajectory() -> None:
+    """Case 2 starts at rest on a circle moving at 1 m/s: without the blend the controller sees a
+    1 m/s velocity step (29 deg of tilt at once). With a 3 s blend the first half second only
+    answers the disturbance (16 deg), and the recorded reference is still the scenario's (the
+    paper's p_Ld(t))."""
+    stepped = _cfg("robust", "circle", 2.0, [])
+    blended = _cfg("robust", "circle", 2.0, ["sim.engage_blend_s=3"])
+    a = simulate(stepped).record
+    b = simulate(blended).record
+    np.testing.assert_allclose(b.p_d, a.p_d, rtol=0, atol=0)
+    np.testing.assert_allclose(b.v_d[0], [0.0, 1.0, -0.1], atol=1e-12)
+    first = a.t < 0.5
+    assert a.tilt_deg[first].max() > 25.0
+    assert b.tilt_deg[first].max() < 0.65 * a.tilt_deg[first].max()

@@ -362,3 +362,9 @@ class SimConfig(Strict):
     # period old (autopilot telemetry); the scenario's noise is added after the estimator.
     measurement: Literal["truth", "mocap"] = "truth"
     mocap_noise_m: float = Field(0.0, ge=0, description="std of each mocap position axis, m")
+    # How the controller is engaged. 0: on the scenario's trajectory from t = 0, the load at rest
+    # (the paper's cases: a velocity step at the start of the circle). > 0: as `companion run`
+    # engages (mission.blend_s): the controller's reference starts at the load, at rest, and
+    # blends into the trajectory over this many seconds. Errors are still measured against the
+    # scenario's trajectory.
+    engage_blend_s: float = Field(0.0, ge=0, description="s")

@@ -38,7 +38,7 @@ import numpy as np
 
 from companion.config import Config
 from companion.model.schedule import sag_factor_at
-from companion.reference import make_reference
+from companion.reference import Blended, make_reference
 
 _TINY = 1e-9
 
@@ -928,6 +928,8 @@ def simulate_batch(
     plant.reset(p0, ic.v_L, ic.q)
     kind = cfg.controller.type
     ctrl = _Quad(cfg, pr) if kind == "quad" else _Proposed(cfg, kind == "proposed", N, pr)
+    bs = cfg.sim.engage_blend_s
+    engage = Blended(p0, ref, bs) if bs > 0.0 else None
 
     alive = np.ones(N, dtype=bool)
     diverged = np.zeros(N, dtype=bool)
@@ -963,7 +965,8 @@ def simulate_batch(
                 "vQ": vq,
                 "td": plant.thrust_dir(),
             }
-            r = ref.sample(t)
+            r_traj = ref.sample(t)
+            r = engage.blend(t, r_traj) if engage is not None else r_traj
             if k == 0:
                 ctrl.reset(s, r)
             tdz = s["td"][2]
@@ -973,7 +976,8 @@ def simulate_batch(
             stop = alive & bad
             diverged |= stop
             alive &= ~bad
-            e = np.sqrt((p_L[0] - r.p[0]) ** 2 + (p_L[1] - r.p[1]) ** 2 + (p_L[2] - r.p[2]) ** 2)
+            rp = r_traj.p
+            e = np.sqrt((p_L[0] - rp[0]) ** 2 + (p_L[1] - rp[1]) ** 2 + (p_L[2] - rp[2]) ** 2)
             err[k] = np.where(alive, e, np.nan)
             sat_rec[k] = sat & alive
             steps += alive

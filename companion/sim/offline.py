@@ -26,7 +26,7 @@ from companion.control.setpoint import SetpointConverter
 from companion.model.airframe import Airframe
 from companion.model.inner_loop.base import AttitudeTarget
 from companion.model.plant import SlungLoadPlant
-from companion.reference import make_reference
+from companion.reference import Blended, make_reference
 from companion.runtime.estimation import Estimator, thrust_dir_of
 from companion.types import SlungState
 
@@ -160,6 +160,8 @@ def simulate(
     else:
         plant.reset(p0, ic.v_L, ic.q)
     ctrl = controller if controller is not None else make_controller(cfg)
+    bs = cfg.sim.engage_blend_s
+    engage = Blended(p0, ref, bs) if bs > 0.0 else None
 
     m_A0 = cfg.vehicle.quad_mass + cfg.vehicle.load_mass
     m_Ql0 = cfg.vehicle.quad_mass * cfg.vehicle.cable_length
@@ -194,7 +196,8 @@ def simulate(
             vq = tuple(vq[i] + v_m[i] - v_L[i] for i in range(3))
         td = thrust_dir_of(att_meas) if estimator is not None else plant.thrust_dir
         state = SlungState(t, p_m, v_m, q, w, pq, vq, td)
-        r = ref.sample(t)
+        r_traj = ref.sample(t)
+        r = engage.blend(t, r_traj) if engage is not None else r_traj
         if k == 0:
             ctrl.reset(state, r)
         try:
@@ -227,9 +230,9 @@ def simulate(
 
         cols["t"].append(t)
         cols["p_L"].append(p_L)
-        cols["p_d"].append(r.p)
+        cols["p_d"].append(r_traj.p)
         cols["v_L"].append(v_L)
-        cols["v_d"].append(r.v)
+        cols["v_d"].append(r_traj.v)
         cols["p_Q"].append(plant.p_Q)
         cols["F"].append(cmd.F)
         cols["thrust"].append(cmd.thrust)
