@@ -72,6 +72,19 @@ def test_score_penalises_failures_and_aborts() -> None:
     assert T.score(dead, cfg)["objective"] == pytest.approx(T.NO_FINITE_RUN_M + 3.0)
 
 
+def test_nominal_score_counts_recovery_not_slack() -> None:
+    cfg = short_cfg()
+    base = {"rmse_steady_m": 0.05, "failed": False, "reasons": [], "max_tilt_deg": 20.0}
+    assert T.nominal_score(base, cfg, 0.1)["objective"] == pytest.approx(0.5)
+    # slack-gust slackens the cable by design: recovered, it is its RMSE alone
+    slack = dict(base, failed=True, reasons=["slack"])
+    assert T.nominal_score(slack, cfg, 0.1)["objective"] == pytest.approx(0.5)
+    lost = dict(base, rmse_steady_m=0.9, failed=True, reasons=["rmse", "slack"])
+    assert T.nominal_score(lost, cfg, 0.1)["objective"] == pytest.approx(9.0 + 1.0)
+    tilted = dict(base, max_tilt_deg=65.0)
+    assert T.nominal_score(tilted, cfg, 0.1)["failed"]
+
+
 def test_objective_equals_a_direct_montecarlo_batch() -> None:
     cfg = short_cfg()
     space = T.search_space(cfg)

@@ -191,12 +191,13 @@ def score(
 
 def nominal_score(result: dict[str, Any], cfg: Config, target: float | None) -> dict[str, Any]:
     """The nominal run's term: its steady RMSE over ``target`` (10 m when not finite) plus the
-    failure penalty when it failed (as :func:`score` judges a run)."""
+    failure penalty when it failed: as :func:`score` judges a run, except that a slack cable is
+    not a failure here. A nominal scenario may be built to slacken it (slack-gust's downburst);
+    what it asks is that the loop recovers, which the steady RMSE measures."""
     rmse = result["rmse_steady_m"]
     tilt = result.get("max_tilt_deg", math.nan)
-    failed = bool(result["failed"]) or (
-        math.isfinite(tilt) and tilt >= cfg.supervisor.tilt_abort_deg
-    )
+    reasons = [r for r in result.get("reasons", []) if r != "slack"]
+    failed = bool(reasons) or (math.isfinite(tilt) and tilt >= cfg.supervisor.tilt_abort_deg)
     v = rmse if isinstance(rmse, float) and math.isfinite(rmse) else NO_FINITE_RUN_M
     return {
         "objective": v / (target or 1.0) + FAILURE_PENALTY_M * failed,
