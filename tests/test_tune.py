@@ -256,3 +256,19 @@ def test_scalar_engine_jobs_fly_their_own_values() -> None:
     assert [r["rmse_steady_m"] for r in got] == [r["rmse_steady_m"] for r in want]
     plain = run_jobs(cfg, [Job(s) for s in draw_samples(2, 5)], engine="scalar")
     assert plain[0]["rmse_steady_m"] != got[0]["rmse_steady_m"]
+
+
+def test_tune_a_deployment_profile_on_its_vehicle_preset(tmp_path, capsys) -> None:
+    """px4_mocap leaves vehicle.quad_mass to the vehicle: the search flies it with the preset's,
+    and the tuned file is checked the same way (it used to be refused after the whole search)."""
+    out = tmp_path / "px4_tuned.yaml"
+    argv = ["tune", "--config", "px4_mocap", "--vehicle-preset", "px4-sih", "--scenario",
+            "circle-noise", "--trials", "2", "--batch", "2", "--runs", "1", "--params", "k_p",
+            "--storage", f"sqlite:///{tmp_path / 't.db'}", "--study", "p", "--out", str(out),
+            "--no-progress", "--json", "--set", "scenario.duration=1.5"]  # fmt: skip
+    assert cli(argv) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["trials"] == 2
+    tuned = load_config(out, vehicle_preset="px4-sih").config
+    assert tuned.controller.gains.k_p == d["best"]["k_p"]
+    assert tuned.plant.model == "rigid-body"

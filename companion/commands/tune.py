@@ -297,7 +297,9 @@ def main(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     try:
-        load_config(out)
+        # As it was searched: a deployment profile leaves vehicle.quad_mass to the vehicle, which
+        # --vehicle-preset filled in for the search and fills in here.
+        load_config(out, vehicle_preset=args.vehicle_preset)
     except ConfigError as exc:  # a bug here, not the user's: say so loudly
         print(f"error: the tuned file does not load: {exc}", file=sys.stderr)
         return 1
