@@ -372,7 +372,10 @@ def test_mocap_trigger_one_cycle_per_frame_and_estimator_feed(peers, tmp_path: P
         f"\nper-frame trigger: {rate:.1f} Hz, frame->send latency p50"
         f" {summary['latency_p50_ms']} ms, p99 {summary['latency_p99_ms']} ms"
     )
-    assert summary["latency_p50_ms"] < 1.0
+    # The cycle runs on the frame, not on the next clock tick: a clock-triggered loop would add
+    # up to a period of waiting (p50 ~2.5 ms at 200 Hz). How fast the cycle itself is belongs to
+    # tools/bench.py --latency (0.25-0.6 ms on a quiet machine, 1.1 ms seen on a slow shared VM).
+    assert summary["latency_p50_ms"] < 0.4 * 1e3 / 200.0, summary["latency_p50_ms"]
     odo = ap.messages("ODOMETRY")
     assert odo and all(r.msg.frame_id == 20 and r.msg.child_frame_id == 12 for r in odo)
     o_rate, _ = _rate(odo, odo[0].t, odo[-1].t)
