@@ -69,7 +69,28 @@ def test_score_penalises_failures_and_aborts() -> None:
     assert s["failures"] == 1 and s["failure_reasons"]["abort"] == 1
     assert s["objective"] == pytest.approx(0.0955 + T.FAILURE_PENALTY_M)
     dead = [dict(ok, rmse_steady_m=math.nan, failed=True, reasons=["diverged"])] * 3
-    assert T.score(dead, cfg)["objective"] == pytest.approx(T.NO_FINITE_RUN_M + 3.0)
+    # no finite run: the p95 term is the cap (fail_rmse), each failure 1 m
+    assert T.score(dead, cfg)["objective"] == pytest.approx(0.2 + 3.0)
+
+
+def test_one_more_failure_always_costs_more_than_any_p95_gain() -> None:
+    """Uncapped, a search on ArduPilot's deployment preferred 8 failures of 16 at p95 0.35 m to
+    6 at 0.91 m: the p95 of a batch with failures is the failures' RMSE."""
+    cfg = short_cfg()
+    ok = {"rmse_steady_m": 0.05, "failed": False, "reasons": [], "slack": False,
+          "saturated_fraction": 0.0, "max_tilt_deg": 20.0}  # fmt: skip
+    bad = dict(ok, failed=True, reasons=["rmse"])
+    six = [ok] * 10 + [dict(bad, rmse_steady_m=0.9 + 0.01 * i) for i in range(6)]
+    eight = [ok] * 8 + [dict(bad, rmse_steady_m=0.21 + 0.01 * i) for i in range(8)]
+    for target in (None, 0.12, 0.03):
+        a, b = T.score(six, cfg, 0.2, target), T.score(eight, cfg, 0.2, target)
+        assert (a["failures"], b["failures"]) == (6, 8)
+        assert b["p95_rmse_steady_m"] < a["p95_rmse_steady_m"]  # reported uncapped
+        assert a["objective"] < b["objective"], target
+    assert T.failure_cost(0.2, 0.12) == pytest.approx(0.2 / 0.12)
+    assert T.failure_cost(0.2, None) == T.FAILURE_PENALTY_M
+    # no failure: the p95 over its target, as before
+    assert T.score([ok] * 16, cfg, 0.2, 0.1)["objective"] == pytest.approx(0.5)
 
 
 def test_nominal_score_counts_recovery_not_slack() -> None:
@@ -80,7 +101,8 @@ def test_nominal_score_counts_recovery_not_slack() -> None:
     slack = dict(base, failed=True, reasons=["slack"])
     assert T.nominal_score(slack, cfg, 0.1)["objective"] == pytest.approx(0.5)
     lost = dict(base, rmse_steady_m=0.9, failed=True, reasons=["rmse", "slack"])
-    assert T.nominal_score(lost, cfg, 0.1)["objective"] == pytest.approx(9.0 + 1.0)
+    # 0.9 m over 0.1, + one failure: at least the cap over the target, 0.2 / 0.1
+    assert T.nominal_score(lost, cfg, 0.1)["objective"] == pytest.approx(9.0 + 2.0)
     tilted = dict(base, max_tilt_deg=65.0)
     assert T.nominal_score(tilted, cfg, 0.1)["failed"]
 

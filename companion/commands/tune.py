@@ -262,7 +262,8 @@ def main(args: argparse.Namespace) -> int:
         f"{args.runs} runs (+-{100 * args.spread:g} % model error + the scenario's noise)"
         + (f" / {args.target_p95:g} m" if args.target_p95 is not None else "")
         + "".join(f", {sc}'s nominal steady RMSE / {m:g} m" for sc, m in nominal.items())
-        + f"; + {T.FAILURE_PENALTY_M:g} per failed run (diverged, RMSE > {args.fail_rmse:g} m, "
+        + f" (capped at {args.fail_rmse:g} m); + {T.failure_cost(args.fail_rmse, args.target_p95):.4g}"
+        f" per failed run (diverged, RMSE > {args.fail_rmse:g} m, "
         "slack, tilt >= supervisor.tilt_abort_deg)"
         + ("; <= 1: every target met" if args.target_p95 is not None or nominal else ""),
         f"best: {best.value:.4g} (trial {best.number} of {len(study.trials)}, "
@@ -306,10 +307,15 @@ def main(args: argparse.Namespace) -> int:
     values_hist = [
         t.value if t.state == optuna.trial.TrialState.COMPLETE else None for t in study.trials
     ]
+    failed_hist = [
+        T.trial_failed(t.user_attrs.get("scenarios", {}), t.user_attrs.get("nominal", {}))
+        for t in study.trials
+    ]
     plot = T.plot_history(
         values_hist,
         args.plot or out.with_suffix(".png"),
         start=first.value,
+        failed=failed_hist,
         title=f"companion tune {args.study}: {', '.join(scenarios)}, {args.runs} runs",
     )
     summary = {

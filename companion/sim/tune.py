@@ -13,8 +13,11 @@ The pure parts of ``companion tune`` (the Optuna driver is companion/commands/tu
   simulator feeds the runtime estimator (``sim.measurement: mocap``). Everything is searched on a
   log scale except the lead (which may be 0).
 * :func:`score`: the objective of one scenario's batch: its Monte Carlo p95 steady RMSE
-  (companion.sim.montecarlo.summarize: finite runs; 10 m when none is) plus ``FAILURE_PENALTY_M``
-  (1 m) per failed run. A run fails when montecarlo says so (diverged, steady RMSE over
+  (companion.sim.montecarlo.summarize: finite runs; 10 m when none is), capped at ``fail_rmse``
+  (beyond it a run has failed and its RMSE says nothing more), plus :func:`failure_cost` per failed
+  run: ``FAILURE_PENALTY_M`` (1 m), or the cap if that is larger in the objective's units, so
+  that one more failure always outweighs any p95 gain (uncapped, a search traded 6 failures of 16
+  at p95 0.91 m for 8 at 0.35 m). A run fails when montecarlo says so (diverged, steady RMSE over
   ``fail_rmse``, slack cable) or when its tilt reached ``supervisor.tilt_abort_deg`` (the runtime
   supervisor would have handed back). One failure outweighs any RMSE gain. Over several scenarios
   the objective is the worst scenario's.
@@ -164,6 +167,12 @@ class Targets:
     nominal: tuple[tuple[str, float], ...] = ()
 
 
+def failure_cost(fail_rmse: float = FAIL_RMSE_M, target: float | None = None) -> float:
+    """What one failed run adds to an objective (module docstring): at least the largest p95
+    term, ``fail_rmse`` over ``target``."""
+    return max(FAILURE_PENALTY_M, fail_rmse / (target or 1.0))
+
+
 def score(
     results: list[dict[str, Any]],
     cfg: Config,
@@ -177,10 +186,10 @@ def score(
     aborts = [math.isfinite(t) and t >= abort for t in tilt]
     failed = sum(1 for r, a in zip(results, aborts) if r["failed"] or a)
     p95 = s["p95_rmse_steady_m"]
-    p95v = NO_FINITE_RUN_M if p95 is None else p95
+    p95v = min(NO_FINITE_RUN_M if p95 is None else p95, fail_rmse)
     reasons = dict(s["failure_reasons"], abort=sum(aborts))
     return {
-        "objective": p95v / (target or 1.0) + FAILURE_PENALTY_M * failed,
+        "objective": p95v / (target or 1.0) + failure_cost(fail_rmse, target) * failed,
         "p95_rmse_steady_m": p95,
         "median_rmse_steady_m": s["median_rmse_steady_m"],
         "failures": failed,
@@ -189,7 +198,9 @@ def score(
     }
 
 
-def nominal_score(result: dict[str, Any], cfg: Config, target: float | None) -> dict[str, Any]:
+def nominal_score(
+    result: dict[str, Any], cfg: Config, target: float | None, fail_rmse: float = FAIL_RMSE_M
+) -> dict[str, Any]:
     """The nominal run's term: its steady RMSE over ``target`` (10 m when not finite) plus the
     failure penalty when it failed: as :func:`score` judges a run, except that a slack cable is
     not a failure here. A nominal scenario may be built to slacken it (slack-gust's downburst);
@@ -200,7 +211,7 @@ def nominal_score(result: dict[str, Any], cfg: Config, target: float | None) -> 
     failed = bool(reasons) or (math.isfinite(tilt) and tilt >= cfg.supervisor.tilt_abort_deg)
     v = rmse if isinstance(rmse, float) and math.isfinite(rmse) else NO_FINITE_RUN_M
     return {
-        "objective": v / (target or 1.0) + FAILURE_PENALTY_M * failed,
+        "objective": v / (target or 1.0) + failure_cost(fail_rmse, target) * failed,
         "rmse_steady_m": rmse,
         "target_m": target,
         "failed": failed,
@@ -395,10 +406,22 @@ def tuned_yaml(source_text: str, values: dict[str, float], header: list[str]) ->
     return head + note + yaml.safe_dump(data, sort_keys=False, default_flow_style=None)
 
 
+def trial_failed(scenarios: dict[str, Any], nominal: dict[str, Any]) -> bool:
+    """Whether a trial's evaluation (:func:`evaluate_many`'s parts) had any failed run."""
+    return any(v["failures"] for v in scenarios.values()) or any(
+        v["failed"] for v in nominal.values()
+    )
+
+
 def plot_history(
-    values: list[float | None], path: str | Path, start: float | None = None, title: str = ""
+    values: list[float | None],
+    path: str | Path,
+    start: float | None = None,
+    title: str = "",
+    failed: list[bool] | None = None,
 ) -> Path:
-    """PNG of the search: every trial's objective, the best so far, the start (log scale)."""
+    """PNG of the search: every trial's objective, the best so far, the start (log scale);
+    ``failed`` marks the trials with failed runs (default: objective >= 1 m, no targets)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -409,8 +432,11 @@ def plot_history(
     fig, ax = plt.subplots(figsize=(7, 3.8))
     xs = [i for i, v in enumerate(values) if v is not None]
     ys = [v for v in values if v is not None]
-    ok = [(x, y) for x, y in zip(xs, ys) if y < FAILURE_PENALTY_M]
-    bad = [(x, y) for x, y in zip(xs, ys) if y >= FAILURE_PENALTY_M]
+    bad_at = {
+        i for i, v in enumerate(values) if v is not None and (failed[i] if failed else v >= 1.0)
+    }
+    ok = [(x, y) for x, y in zip(xs, ys) if x not in bad_at]
+    bad = [(x, y) for x, y in zip(xs, ys) if x in bad_at]
     if ok:
         ax.scatter(*zip(*ok), s=12, color="tab:blue", label="trial")
     if bad:
@@ -425,7 +451,7 @@ def plot_history(
         ax.axhline(start, color="tab:orange", ls="--", label=f"start ({start:.4g})")
     ax.set_yscale("log")
     ax.set_xlabel("trial")
-    ax.set_ylabel("objective: p95 steady RMSE + 1 m per failure")
+    ax.set_ylabel("objective (p95 RMSE / target + per failure)")
     ax.set_title(title or f"companion tune, {len(ys)} trials")
     ax.legend(fontsize=8)
     fig.tight_layout()
