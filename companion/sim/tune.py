@@ -320,7 +320,10 @@ def evaluate_many(
         }
         nom = {
             n: nominal_score(
-                per[ci]["nominal"][n][0], apply_params(nominal_cfgs[n], c, space), nom_t[n]
+                per[ci]["nominal"][n][0],
+                apply_params(nominal_cfgs[n], c, space),
+                nom_t[n],
+                fail_rmse,
             )
             for n in nom_t
         }
