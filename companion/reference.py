@@ -119,6 +119,12 @@ class Blended:
         return RefPoint(p, v, a, r.yaw)  # type: ignore[arg-type]
 
 
+def engaged(start: Vec3, target: Reference, blend_s: float) -> Blended | None:
+    """The blend an engage at ``start`` flies into ``target`` (None when ``blend_s`` is 0: the
+    target from t = 0), for the simulators' ``sim.engage_blend_s``."""
+    return Blended(start, target, blend_s) if blend_s > 0.0 else None
+
+
 class Offset:
     """A reference shifted by a constant vector (e.g. a trajectory relative to the engage point)."""
 

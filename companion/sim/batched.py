@@ -38,7 +38,7 @@ import numpy as np
 
 from companion.config import Config
 from companion.model.schedule import sag_factor_at
-from companion.reference import Blended, make_reference
+from companion.reference import engaged, make_reference
 
 _TINY = 1e-9
 
@@ -928,8 +928,7 @@ def simulate_batch(
     plant.reset(p0, ic.v_L, ic.q)
     kind = cfg.controller.type
     ctrl = _Quad(cfg, pr) if kind == "quad" else _Proposed(cfg, kind == "proposed", N, pr)
-    bs = cfg.sim.engage_blend_s
-    engage = Blended(p0, ref, bs) if bs > 0.0 else None
+    engage = engaged(p0, ref, cfg.sim.engage_blend_s)
 
     alive = np.ones(N, dtype=bool)
     diverged = np.zeros(N, dtype=bool)

@@ -26,7 +26,7 @@ from companion.control.setpoint import SetpointConverter
 from companion.model.airframe import Airframe
 from companion.model.inner_loop.base import AttitudeTarget
 from companion.model.plant import SlungLoadPlant
-from companion.reference import Blended, make_reference
+from companion.reference import engaged, make_reference
 from companion.runtime.estimation import Estimator, thrust_dir_of
 from companion.types import SlungState
 
@@ -160,8 +160,7 @@ def simulate(
     else:
         plant.reset(p0, ic.v_L, ic.q)
     ctrl = controller if controller is not None else make_controller(cfg)
-    bs = cfg.sim.engage_blend_s
-    engage = Blended(p0, ref, bs) if bs > 0.0 else None
+    engage = engaged(p0, ref, cfg.sim.engage_blend_s)
 
     m_A0 = cfg.vehicle.quad_mass + cfg.vehicle.load_mass
     m_Ql0 = cfg.vehicle.quad_mass * cfg.vehicle.cable_length
