@@ -1,4 +1,5 @@
-"""The plant / inner-loop / vehicle-preset flags shared by ``sim``, ``vehicle`` and ``demo``."""
+"""The plant / inner-loop / vehicle-preset / vehicle-file flags shared by ``sim``, ``vehicle``,
+``demo``, ``montecarlo``, ``tune`` and ``design``."""
 
 from __future__ import annotations
 
@@ -27,6 +28,13 @@ def add_airframe_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="set the plant's and the controller's vehicle values together (vehicle_preset)",
     )
+    p.add_argument(
+        "--vehicle",
+        metavar="FILE",
+        default=None,
+        help="a vehicle file (companion identify's output, or by hand): its vehicle, plant, "
+        "thrust_model, limits and sim_vehicle sections go over the config and the preset",
+    )
 
 
 def airframe_overrides(args: argparse.Namespace) -> list[str]:
@@ -46,6 +54,7 @@ def airframe_argv(args: argparse.Namespace) -> list[str]:
         ("--plant", getattr(args, "plant", None)),
         ("--inner-loop", getattr(args, "inner_loop", None)),
         ("--vehicle-preset", getattr(args, "vehicle_preset", None)),
+        ("--vehicle", getattr(args, "vehicle", None)),
     ):
         if value:
             out += [flag, value]

@@ -53,6 +53,7 @@ def main(args: argparse.Namespace) -> int:
             args.config,
             [s for s in sets if not s.startswith("scenario.")],
             vehicle_preset=args.vehicle_preset,
+            vehicle_file=args.vehicle,
         )
         cfg = with_scenario(loaded.config, args.scenario, sets)
         if args.duration is not None:

@@ -137,6 +137,7 @@ def main(args: argparse.Namespace) -> int:
             args.config,
             [s for s in sets if not s.startswith("scenario.")],
             vehicle_preset=args.vehicle_preset,
+            vehicle_file=args.vehicle,
         )
         cfgs = {sc: with_scenario(loaded.config, sc, sets) for sc in scenarios}
         nominal_cfgs = {sc: with_scenario(loaded.config, sc, sets) for sc in nominal}
@@ -300,7 +301,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         # As it was searched: a deployment profile leaves vehicle.quad_mass to the vehicle, which
         # --vehicle-preset filled in for the search and fills in here.
-        load_config(out, vehicle_preset=args.vehicle_preset)
+        load_config(out, vehicle_preset=args.vehicle_preset, vehicle_file=args.vehicle)
     except ConfigError as exc:  # a bug here, not the user's: say so loudly
         print(f"error: the tuned file does not load: {exc}", file=sys.stderr)
         return 1

@@ -72,7 +72,9 @@ def main(args: argparse.Namespace) -> int:
     if args.instance is not None:
         overrides.append(f"sim_vehicle.firmware.px4.instance={args.instance}")
     try:
-        loaded = load_config(args.config, overrides, vehicle_preset=args.vehicle_preset)
+        loaded = load_config(
+            args.config, overrides, vehicle_preset=args.vehicle_preset, vehicle_file=args.vehicle
+        )
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

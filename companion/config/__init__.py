@@ -360,15 +360,50 @@ def _preset_layer(name: object, where: str) -> dict[str, Any]:
         raise ConfigError(f"{where}: vehicle_preset: {exc}") from exc
 
 
+# Top-level sections a vehicle file (``--vehicle FILE``, written by ``companion identify`` or by
+# hand) may set; ``identify`` holds the fit's provenance and quality and is not configuration.
+VEHICLE_FILE_SECTIONS = ("vehicle", "plant", "thrust_model", "limits", "sim_vehicle")
+VEHICLE_FILE_META = ("identify",)
+
+
+def vehicle_file_layer(path: str | Path) -> dict[str, Any]:
+    """The config layer of a vehicle file: its :data:`VEHICLE_FILE_SECTIONS` (``identify`` and
+    other :data:`VEHICLE_FILE_META` keys dropped). ConfigError names the file and the key."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"--vehicle {p}: no such file")
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"--vehicle {p}: not valid YAML: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"--vehicle {p}: expected a mapping of sections at the top level")
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        if k in VEHICLE_FILE_META:
+            continue
+        if k not in VEHICLE_FILE_SECTIONS:
+            raise ConfigError(
+                f"--vehicle {p}: {k}: not a vehicle section (expected one of "
+                f"{', '.join(VEHICLE_FILE_SECTIONS + VEHICLE_FILE_META)})"
+            )
+        if not isinstance(v, dict):
+            raise ConfigError(f"--vehicle {p}: {k}: expected a mapping")
+        out[k] = v
+    return out
+
+
 def load_config(
     path: str | Path | None,
     overrides: list[str] | None = None,
     vehicle_preset: str | None = None,
+    vehicle_file: str | Path | None = None,
 ) -> Loaded:
     """Read, override and validate a config file (or the defaults when ``path`` is None).
 
     Layers, lowest first: defaults, the file's ``vehicle_preset``, the file, ``vehicle_preset``
-    given here (the command line's ``--vehicle-preset``), then ``overrides``.
+    given here (the command line's ``--vehicle-preset``), ``vehicle_file`` (``--vehicle FILE``,
+    :func:`vehicle_file_layer`), then ``overrides``.
     """
     p = resolve_config_path(path) if path is not None else None
     data, lines = _read_yaml(p) if p is not None else ({}, {})
@@ -383,6 +418,8 @@ def load_config(
     if vehicle_preset is not None:
         data = deep_merge(data, _preset_layer(vehicle_preset, "--vehicle-preset"))
         data["vehicle_preset"] = vehicle_preset
+    if vehicle_file is not None:
+        data = deep_merge(data, vehicle_file_layer(vehicle_file))
     data = apply_overrides(data, overrides or [])
     for item in overrides or []:  # errors in overridden keys point at the command line
         lines[".".join(parse_override(item)[0])] = 0

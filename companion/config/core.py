@@ -278,17 +278,65 @@ class PayloadChange(Strict):
     factor: float = Field(1.5, gt=0)
 
 
+class LoopDelays(Strict):
+    """The loop's delays and the autopilot's sensing noise (issue 16): one model that the offline
+    simulator, the simulated MAVLink vehicle and the physics server all apply
+    (companion/model/sensing.py). Zero everywhere = the ideal loop of earlier releases.
+
+    - mocap: the positions the companion receives are ``mocap_latency_s`` old and arrive at
+      ``mocap_rate_hz`` (None: one frame per control cycle offline, the emitter's rate online);
+    - attitude telemetry (``ATTITUDE_QUATERNION``, out of the autopilot's estimator): delayed by
+      ``attitude_delay_s``, at ``attitude_rate_hz`` (None: every control cycle);
+    - set point transport (companion -> autopilot): ``setpoint_delay_s``;
+    - the autopilot's IMU: white gyro noise (``gyro_noise``, rad/s std per axis, FRD) on the rate
+      loop's feedback, low-passed at ``gyro_cutoff_hz`` as the firmware's gyro filter does; the
+      attitude estimate's error, a first-order Gauss-Markov rotation of ``attitude_noise_deg`` rms
+      per axis and correlation time ``attitude_noise_tau_s``, seen by the inner loop and in the
+      telemetry.
+    """
+
+    mocap_latency_s: float = Field(0.0, ge=0, le=0.5, description="s")
+    mocap_rate_hz: float | None = Field(None, gt=0, le=2000, description="Hz; None: control rate")
+    attitude_delay_s: float = Field(0.0, ge=0, le=0.5, description="s")
+    attitude_rate_hz: float | None = Field(None, gt=0, le=2000, description="Hz; None: control")
+    setpoint_delay_s: float = Field(0.0, ge=0, le=0.5, description="s")
+    gyro_noise: Vec3List = Field((0.0, 0.0, 0.0), description="rad/s std per axis (FRD)")
+    gyro_cutoff_hz: float = Field(40.0, gt=0, description="the rate loop's gyro low-pass, Hz")
+    attitude_noise_deg: float = Field(0.0, ge=0, le=20, description="deg rms per axis")
+    attitude_noise_tau_s: float = Field(0.2, gt=0, description="s")
+
+
+class AxisResponse(Strict):
+    """One axis of an identified attitude loop: first order with bandwidth ``bandwidth_rad_s``
+    (1/time constant) after a pure delay ``delay_s``."""
+
+    bandwidth_rad_s: float = Field(8.0, gt=0, le=200, description="rad/s")
+    delay_s: float = Field(0.0, ge=0, le=0.5, description="s")
+
+
+class IdentifiedInnerLoop(Strict):
+    """``plant.inner_loop: identified``: the autopilot's attitude and thrust response as
+    ``companion identify`` fits it from a flight log (per axis first order + delay)."""
+
+    roll: AxisResponse = AxisResponse()
+    pitch: AxisResponse = AxisResponse()
+    yaw: AxisResponse = AxisResponse(bandwidth_rad_s=3.0)
+    thrust: AxisResponse = AxisResponse(bandwidth_rad_s=20.0)
+
+
 class PlantConfig(Strict):
     """Truth model of the simulator (may differ from the nominal 'vehicle').
 
     ``model``: 'paper' is the reduced model with the paper's first-order thrust-direction lag as
     its inner loop; 'rigid-body' is a 6-DoF quadrotor with rotors behind an autopilot inner loop
     (``inner_loop``: 'px4', 'ardupilot', or 'paper' = an ideal attitude that follows the paper's
-    lag; 'auto' = the vehicle's wire personality).
+    lag; 'identified' = per-axis first order + delay, ``identified``, as ``companion identify``
+    fits it; 'auto' = the vehicle's wire personality). ``delays``: the loop's delays and the
+    autopilot's sensing noise.
     """
 
     model: Literal["paper", "rigid-body"] = "paper"
-    inner_loop: Literal["auto", "paper", "px4", "ardupilot"] = "auto"
+    inner_loop: Literal["auto", "paper", "px4", "ardupilot", "identified"] = "auto"
 
     quad_mass: float = Field(0.21, gt=0)
     load_mass: float = Field(0.05, gt=0)
@@ -308,6 +356,8 @@ class PlantConfig(Strict):
     payload_change: PayloadChange = PayloadChange()
     px4: PX4Params = PX4Params()
     ardupilot: ArduPilotParams = ArduPilotParams()
+    identified: IdentifiedInnerLoop = IdentifiedInnerLoop()
+    delays: LoopDelays = LoopDelays()
 
 
 class NoiseConfig(Strict):
