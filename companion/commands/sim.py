@@ -26,6 +26,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", metavar="DIR", help="write PNG figures to DIR")
     p.add_argument("--log", metavar="FILE", help="write the time series as CSV")
     p.add_argument(
+        "--flight-log",
+        metavar="FILE",
+        help="also write the flight-log CSV of companion run (what companion identify and plot read)",
+    )
+    p.add_argument(
         "-v",
         "--verbose",
         action="store_true",
@@ -65,13 +70,24 @@ def main(args: argparse.Namespace) -> int:
         print(f"warning: {w}", file=sys.stderr)
     for n in loaded.notes if args.verbose else ():
         print(f"note: {n}", file=sys.stderr)
-    res = simulate(cfg, seed=args.seed)
+    flightlog = None
+    if args.flight_log:
+        from companion.runtime.flightlog import FlightLog
+
+        flightlog = FlightLog(args.flight_log)
+    try:
+        res = simulate(cfg, seed=args.seed, flightlog=flightlog)
+    finally:
+        if flightlog is not None:
+            flightlog.close()
     m = compute_metrics(res, steady_after=cfg.scenario.steady_after)
     if args.log:
         from companion.sim.export import write_csv
 
         write_csv(res, args.log)
         m["log_path"] = args.log
+    if args.flight_log:
+        m["flight_log_path"] = args.flight_log
     if args.plot:
         from companion.plots import plot_sim
 
@@ -93,6 +109,8 @@ def main(args: argparse.Namespace) -> int:
             print(f"note: {n}")
         if args.log:
             print(f"log: {args.log}")
+        if args.flight_log:
+            print(f"flight log: {args.flight_log}")
         for p in m.get("plots", []):
             print(f"plot: {p}")
     return 1 if m["diverged"] else 0

@@ -359,6 +359,15 @@ class PlantConfig(Strict):
     identified: IdentifiedInnerLoop = IdentifiedInnerLoop()
     delays: LoopDelays = LoopDelays()
 
+    @model_validator(mode="after")
+    def _identified_needs_rigid_body(self) -> PlantConfig:
+        if self.inner_loop == "identified" and self.model != "rigid-body":
+            raise ValueError(
+                "inner_loop: identified needs model: rigid-body (the paper plant has only the "
+                "paper's first-order lag)"
+            )
+        return self
+
 
 class NoiseConfig(Strict):
     sigma_p: float = Field(0.0, ge=0, description="m, on p_L fed to the controller")
@@ -380,6 +389,30 @@ class ReferenceConfig(Strict):
     yaw: float = 0.0
 
 
+class IdentifyExcitation(Strict):
+    """Doublets added to the set point for ``companion identify`` (control/excitation.py): on each
+    axis of ``axes`` in turn, ``+amplitude`` for ``doublet_s / 2`` then ``-amplitude`` as long,
+    then ``gap_s`` at rest; the cycle over the axes runs ``repeats`` times from ``start_s`` of
+    mission (scenario) time. Roll, pitch and yaw are rotations of the set point about its own
+    body axes by ``amplitude_deg``; thrust multiplies the normalised thrust by
+    ``1 +- thrust_fraction``. They are added after the controller, before the safety gate, so
+    the tilt and throttle limits and the supervisor still apply."""
+
+    enabled: bool = False
+    axes: list[Literal["roll", "pitch", "yaw", "thrust"]] = ["roll", "pitch", "yaw", "thrust"]
+    amplitude_deg: float = Field(4.0, gt=0, le=10.0, description="deg")
+    thrust_fraction: float = Field(0.08, gt=0, le=0.25, description="of the sent thrust")
+    doublet_s: float = Field(0.6, gt=0, le=5.0, description="s, both halves")
+    gap_s: float = Field(1.4, ge=0, description="s at rest after each doublet")
+    start_s: float = Field(4.0, ge=0, description="s of mission time")
+    repeats: int = Field(3, ge=1, le=100)
+
+    @property
+    def duration_s(self) -> float:
+        """Mission time at which the last doublet has ended."""
+        return self.start_s + self.repeats * len(self.axes) * (self.doublet_s + self.gap_s)
+
+
 class InitialCondition(Strict):
     """Start at rest with the load hanging below the quadrotor; at the reference start if None."""
 
@@ -396,6 +429,8 @@ class ScenarioConfig(Strict):
     noise: NoiseConfig = NoiseConfig()
     disturbances: bool = True
     steady_after: float = Field(5.0, ge=0, description="start of the steady RMSE window, s")
+    # Identification doublets on the set point (companion identify), off by default.
+    identify: IdentifyExcitation = IdentifyExcitation()
     # A run whose load gets this far from its reference has left any flight volume: it is
     # stopped and reported diverged (None: only non-finite states count).
     max_error_m: float | None = Field(5.0, gt=0, description="m")

@@ -7,7 +7,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, field_validator
 
-from .core import ReferenceConfig, Strict
+from .core import IdentifyExcitation, ReferenceConfig, Strict
 
 
 class MocapBodies(Strict):
@@ -185,6 +185,8 @@ class MissionConfig(Strict):
         kind="circle", center=(0.0, 0.0, -1.0), radius=1.0, omega=1.0, climb_rate=0.0
     )
     relative: bool = Field(True, description="reference is offset so it starts at the load")
+    # Identification doublets on the set point (companion identify; docs/identify.md).
+    identify: IdentifyExcitation = IdentifyExcitation()
     # 'request': after the pre-stream the app asks for OFFBOARD/GUIDED itself. 'pilot': it keeps
     # pre-streaming and engages only when the pilot selects that mode (the safe choice for a
     # service that may be restarted mid-flight: it never takes control on its own).

@@ -8,7 +8,10 @@
 - ``rigid-body`` plant with ``px4`` / ``ardupilot``: the autopilot's attitude + rate controllers
   and mixer turn the set point into four actuator outputs at the truth rate; the rotors do the
   rest. With ``paper``: the ideal inner loop of :meth:`RigidBodyPlant.step_ideal`, thrust =
-  set point x the four rotors' full thrust (the firmware's normalised thrust).
+  set point x the four rotors' full thrust (the firmware's normalised thrust). With
+  ``identified``: the per-axis first order + delay of ``plant.identified``
+  (inner_loop/identified.py) gives the attitude and the normalised thrust, applied by
+  :meth:`RigidBodyPlant.step_attitude` (thrust = set point x the rotors' full thrust, as ``paper``).
 
 Pure computation: no I/O. Used by the offline simulator and the simulated MAVLink vehicle.
 """
@@ -22,10 +25,11 @@ from companion.geometry import attitude_from_b3, body_z_of
 from companion.types import Vec3
 
 from .inner_loop.base import AttitudeTarget, BodyState, InnerLoop
+from .inner_loop.identified import IdentifiedInnerLoopModel
 from .plant import SlungLoadPlant
 from .rigid_body import RigidBodyPlant
 
-INNER_LOOPS = ("paper", "px4", "ardupilot")
+INNER_LOOPS = ("paper", "px4", "ardupilot", "identified")
 PLANTS = ("paper", "rigid-body")
 
 
@@ -79,6 +83,9 @@ class Airframe:
             else SlungLoadPlant(pc, disturbances=disturbances, truth_rate=truth_rate, seed=seed)
         )
         self.inner = make_inner_loop(cfg, self.inner_name) if self.rigid else None
+        self.ident: IdentifiedInnerLoopModel | None = None
+        if self.rigid and self.inner_name == "identified":
+            self.ident = IdentifiedInnerLoopModel(pc.identified)
         self.dt = 1.0 / truth_rate
         m_A = pc.quad_mass + pc.load_mass
         self.weight = m_A * pc.gravity
@@ -99,6 +106,8 @@ class Airframe:
         self.plant.reset(p_L, v_L, q)
         if self.inner is not None:
             self.inner.reset()
+        if self.ident is not None:
+            self.ident.reset(self.plant.attitude(self.yaw), self.hover_throttle)
 
     def body(self) -> BodyState:
         p = self.plant
@@ -107,6 +116,9 @@ class Airframe:
     def step(self, target: AttitudeTarget, dt: float) -> None:
         """Fly ``target`` for ``dt`` s."""
         p = self.plant
+        if self.ident is not None:
+            self._step_identified(target, dt)
+            return
         if self.inner is None:
             d = body_z_of(target.q)
             T = target.thrust * self.full_thrust
@@ -121,6 +133,18 @@ class Airframe:
         for _ in range(n):
             motors = inner.update(target, BodyState(p.att, p.rates), h)  # type: ignore[attr-defined]
             p.step(motors, h)
+
+    def _step_identified(self, target: AttitudeTarget, dt: float) -> None:
+        ident = self.ident
+        assert ident is not None
+        ident.command(target)
+        n = max(1, int(round(dt / self.dt)))
+        h = dt / n
+        full = self.full_thrust
+        p = self.plant
+        for _ in range(n):
+            att, u, rates = ident.step(h)
+            p.step_attitude(att, min(max(u, 0.0), 1.0) * full, rates, h)  # type: ignore[attr-defined]
 
     def step_force(self, thrust_dir: Vec3, thrust_n: float, dt: float, yaw: float = 0.0) -> None:
         """Fly a thrust force (unit direction, newtons) through the same inner loop."""

@@ -118,7 +118,7 @@ class RigidBodyPlant(SlungLoadPlant):
 
     def attitude(self, yaw: float = 0.0) -> Quat:
         """The vehicle's attitude (``yaw`` is used only by the ideal inner loop)."""
-        if self._ideal:
+        if self._ideal and not self._given_att:
             return super().attitude(yaw)
         return self.att
 
@@ -139,6 +139,7 @@ class RigidBodyPlant(SlungLoadPlant):
         )
 
     _ideal = False
+    _given_att = False  # step_attitude: the inner loop gives the attitude itself
 
     # ---------------------------------------------------------- commands
     def step(self, motors: Motors, dt: float) -> None:  # type: ignore[override]
@@ -166,6 +167,17 @@ class RigidBodyPlant(SlungLoadPlant):
         """The paper's inner loop: thrust direction lag ``attitude_tau``, thrust as commanded."""
         self._ideal = True
         SlungLoadPlant.step(self, thrust_dir_cmd, thrust_cmd, dt)
+
+    def step_attitude(self, att: Quat, thrust_cmd: float, rates: Vec3, dt: float) -> None:
+        """An inner loop that yields the attitude itself (``inner_loop: identified``): the thrust
+        ``thrust_cmd`` (N, before the thrust scale) acts along its body z axis for ``dt`` s; no
+        rotor or rotation dynamics (the identified model replaces them)."""
+        self._ideal = self._given_att = True
+        self.att, self.rates = att, rates
+        b3 = self._b3()
+        d = (-b3[0], -b3[1], -b3[2])
+        self.x[12:15] = list(d)  # the direction is the model's, not the paper's lag
+        SlungLoadPlant.step(self, d, thrust_cmd, dt)
 
     def _rigid_substep(self, n_cmd: list[float], h: float) -> None:
         a_m = 1.0 - math.exp(-h / self.rb.motor_tau)

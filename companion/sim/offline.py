@@ -22,13 +22,15 @@ import numpy as np
 
 from companion.config import Config
 from companion.control.base import Controller, make_controller
-from companion.control.setpoint import SetpointConverter
+from companion.control.excitation import make_doublets
+from companion.control.setpoint import Setpoint, SetpointConverter
 from companion.model.airframe import Airframe
 from companion.model.inner_loop.base import AttitudeTarget
 from companion.model.plant import SlungLoadPlant
 from companion.reference import engaged, make_reference
 from companion.runtime.estimation import Estimator, thrust_dir_of
-from companion.types import SlungState
+from companion.runtime.flightlog import CycleRecord, FlightLog
+from companion.types import ControlCommand, Quat, RefPoint, SlungState
 
 
 @dataclass
@@ -112,10 +114,48 @@ def _mocap_state(
     return e.state
 
 
+def sim_cycle_record(
+    t: float,
+    k: int,
+    state: SlungState,
+    ref: RefPoint,
+    cmd: ControlCommand,
+    sp: Setpoint | None,
+    att_meas: Quat | None,
+    plant: SlungLoadPlant,
+) -> CycleRecord:
+    """One offline control cycle as a flight-log row: the controller's measured state, the set
+    point sent, and the measured attitude (``att_meas``, else the plant's own); the autopilot's
+    clock is the simulation's (``ap_boot_ms`` = t)."""
+    pl, pq = state.p_L, state.p_Q
+    rec = CycleRecord(t, "ENGAGED", "ok", "sim", True, seq=k, mocap_age=0.0, sent=True)
+    rec.p_L, rec.v_L, rec.q, rec.omega = pl, state.v_L, state.q, state.omega
+    rec.p_Q, rec.v_Q = pq, state.v_Q
+    rec.cable_len = math.sqrt(sum((pl[i] - pq[i]) ** 2 for i in range(3)))
+    rec.tension = plant.tension
+    rec.p_ref, rec.v_ref = ref.p, ref.v
+    rec.e_p, rec.e_v, rec.F = cmd.e_p, cmd.e_v, cmd.F
+    rec.dist_F, rec.dist_M, rec.ctrl_sat = cmd.dist_F, cmd.dist_M, cmd.saturated
+    rec.att_q = att_meas if att_meas is not None else plant.attitude()
+    if sp is not None:
+        rec.sp_q, rec.sp_thrust, rec.sp_thrust_n = sp.q, sp.thrust_norm, sp.thrust_n
+        rec.sp_tilt_deg, rec.sp_clamped = sp.tilt_deg, sp.clamped
+    else:
+        rec.sp_q, rec.sp_thrust_n = cmd.attitude, cmd.thrust
+    rec.ap_boot_ms = t * 1e3
+    return rec
+
+
 def simulate(
-    cfg: Config, seed: int | None = None, controller: Controller | None = None
+    cfg: Config,
+    seed: int | None = None,
+    controller: Controller | None = None,
+    flightlog: FlightLog | None = None,
 ) -> SimResult:
-    """One closed-loop run of ``cfg.scenario``; ``controller`` overrides the configured one."""
+    """One closed-loop run of ``cfg.scenario``; ``controller`` overrides the configured one.
+    ``flightlog``: every control cycle is also written as a flight-log row (the format of
+    ``companion run``, runtime/flightlog.py), which ``companion identify`` reads.
+    ``scenario.identify`` adds its doublets to the rigid body's set points."""
     sc, plant_cfg = cfg.scenario, cfg.plant
     h = 1.0 / cfg.sim.control_rate
     n_steps = int(round(sc.duration / h))
@@ -174,6 +214,7 @@ def simulate(
     estimator = Estimator(cfg) if mocap else None
     sig_m = cfg.sim.mocap_noise_m
     att_meas = plant.attitude() if mocap else (1.0, 0.0, 0.0, 0.0)
+    doublets = make_doublets(sc.identify) if airframe is not None else None
     for k in range(n_steps):
         t = k * h
         if estimator is not None:
@@ -251,11 +292,23 @@ def simulate(
                 (att_meas if mocap else plant.attitude()) if cfg.controller.project_thrust else None
             )
             sp = conv.convert(cmd, att, t)
+            if doublets is not None:
+                sp = doublets.apply(t, sp)
+                lo, hi = conv.map.lo, conv.map.hi  # the throttle limits the gate would keep
+                sp.thrust_norm = min(max(sp.thrust_norm, lo), hi)
+            if flightlog is not None:
+                flightlog.write(
+                    sim_cycle_record(
+                        t, k, state, r_traj, cmd, sp, att_meas if mocap else None, plant
+                    )
+                )
             airframe.step(AttitudeTarget(sp.q, sp.thrust_norm, sp.body_rates), h)
         else:
             T = cmd.thrust
             F = cmd.F
             nF = math.sqrt(F[0] ** 2 + F[1] ** 2 + F[2] ** 2)
+            if flightlog is not None:
+                flightlog.write(sim_cycle_record(t, k, state, r_traj, cmd, None, None, plant))
             plant.step((F[0] / nF, F[1] / nF, F[2] / nF), T, h)
         if mocap:
             att_meas = plant.attitude()  # what the next cycle knows: one period old

@@ -1,0 +1,566 @@
+"""System identification from a flight log (``companion identify``): the inner loop per axis, the
+hover throttle and thrust slope, the mocap and telemetry delays, the cable length.
+
+Models and methods (pure numpy, no I/O):
+
+- **Attitude / thrust response**: first order after a pure delay, ``x_dot = w (u(t - d) - x)``,
+  the model of ``plant.inner_loop: identified``. With the set point held over each log sample of
+  period ``h`` and ``d = (n + f) h``, its exact discretisation is
+
+      x[k+1] = a x[k] + a^(1-f) (1 - a^f) u[k-n-1] + (1 - a^(1-f)) u[k-n],   a = exp(-w h).
+
+  A least-squares fit of that ARX form for each whole delay ``n`` gives a start (``w`` from
+  ``a``, ``f`` from the coefficient of ``u[k-n]``), then a grid of output-error simulations around
+  it (``y = K x(u; w, d) + c``, with gain ``K`` and offset ``c`` solved in closed form per grid
+  point) picks the best ``w`` and ``d``. Output error is unbiased by measurement noise on ``y``.
+- **Two views of the attitude**: the set point against the attitude the autopilot reports
+  (``att_q``: inner loop + set-point transport + telemetry delay) and against the tilt of the
+  thrust that mocap shows (the thrust vector is ``m_Q a_Q + m_L a_L - m_A g e3`` of both bodies'
+  accelerations, the cable being internal: inner loop + transport + mocap latency). Their delay
+  difference is ``attitude_delay - mocap_latency``; the split between the three delays needs a
+  shared clock, which only the autopilot's own log gives (its set point and attitude on one
+  clock: the inner loop alone). Without it, the smaller of the two is the loop's and the excess
+  goes to the other delay: the companion sees the same loop either way.
+- **Thrust**: ``T = (m_A g - m_Q a_Qz - m_L a_Lz) / cos(tilt)``, NED; the hover throttle is the
+  mean throttle over the mean thrust times the weight (linear through zero, as both firmwares
+  scale); the doublets' local slope against that line measures the curvature.
+- **Cable length**: the median of ``|p_L - p_Q|`` from mocap, with its spread.
+
+Every fit reports R^2, the residual rms, the number of samples and the excitation it saw (the
+input's standard deviation). The second differences of mocap positions are noisy: the input and
+output of the mocap-based fits pass through the same low-pass, which leaves an LTI relation
+between them unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+G_DEFAULT = 9.81
+MAX_DELAY_S = 0.25
+MIN_EXCITATION_DEG = 0.5  # std of the set point's angle over the window
+MIN_EXCITATION_THRUST = 0.005  # std of the normalised thrust
+MIN_HOVER_S = 2.0
+MOCAP_LOWPASS_HZ = 5.0
+MOCAP_HIGHPASS_HZ = 0.3
+
+
+class IdentifyError(ValueError):
+    """The log cannot give a fit; ``str()`` is one line naming what is missing."""
+
+
+@dataclass
+class AxisFit:
+    """One first-order + delay fit and its quality."""
+
+    axis: str
+    source: str  # what the output was: "telemetry", "mocap", "autopilot log"
+    bandwidth_rad_s: float
+    delay_s: float
+    gain: float
+    r2: float
+    residual_rms: float
+    samples: int
+    excitation: float  # std of the input (deg for angles, normalised for thrust)
+    unit: str
+
+    def line(self) -> str:
+        return (
+            f"{self.axis:6s} ({self.source}): bandwidth {self.bandwidth_rad_s:6.2f} rad/s, delay "
+            f"{1e3 * self.delay_s:5.1f} ms, gain {self.gain:.3f}; R^2 {self.r2:.4f}, residual "
+            f"{self.residual_rms:.3g} {self.unit} rms, {self.samples} samples, excitation "
+            f"{self.excitation:.3g} {self.unit} std"
+        )
+
+
+@dataclass
+class IdentifyResult:
+    """Everything ``companion identify`` found."""
+
+    sample_s: float
+    duration_s: float
+    attitude: dict[str, AxisFit]  # roll, pitch, yaw against the telemetry (or autopilot log)
+    mocap: dict[str, AxisFit]  # roll, pitch against the mocap thrust tilt
+    thrust: AxisFit | None
+    inner: dict[str, tuple[float, float]]  # axis -> (bandwidth, delay) for plant.identified
+    hover_throttle: float
+    hover_samples: int
+    thrust_slope_ratio: float | None  # local dT/du over T/u at hover: 1 = linear through zero
+    mocap_latency_s: float
+    attitude_delay_s: float
+    delay_note: str
+    cable_length_m: float
+    cable_spread_m: float  # half the 5-95 % range
+    cable_samples: int
+    notes: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["inner"] = {k: {"bandwidth_rad_s": v[0], "delay_s": v[1]} for k, v in self.inner.items()}
+        return d
+
+
+# --------------------------------------------------------------------------------- the fit
+def _lowpass(x: np.ndarray, h: float, hz: float, stages: int = 4) -> np.ndarray:
+    """Cascaded first-order low-passes (causal, along axis 0), started at the first sample.
+    Four stages fall at 80 dB/decade, faster than a second difference lifts white position
+    noise (40 dB/decade), so the acceleration noise stays bounded."""
+    a = 1.0 - math.exp(-2.0 * math.pi * hz * h)
+    y = np.array(x, dtype=float)
+    acc = y[0].copy() if y.ndim > 1 else float(y[0])
+    accs = [acc] * stages if y.ndim == 1 else [y[0].copy() for _ in range(stages)]
+    for i in range(y.shape[0]):
+        v = y[i]
+        for j in range(stages):
+            accs[j] = accs[j] + a * (v - accs[j])
+            v = accs[j]
+        y[i] = v
+    return y
+
+
+def _highpass(x: np.ndarray, h: float, hz: float, stages: int = 2) -> np.ndarray:
+    """``x`` minus its cascaded low-pass: removes the slow band (bias, the position loop's
+    compensation of slow disturbances), along axis 0."""
+    y = np.array(x, dtype=float)
+    for _ in range(stages):
+        y = y - _lowpass(y, h, hz, stages=1)
+    return y
+
+
+def _arx_start(u: np.ndarray, y: np.ndarray, h: float, n_max: int) -> tuple[float, float]:
+    """(bandwidth, delay) of the best equation-error fit over whole delays 0..n_max."""
+    best: tuple[float, int, np.ndarray] | None = None
+    N = y.size
+    for n in range(n_max + 1):
+        k0 = n + 1
+        if N - k0 < 20:
+            break
+        m = N - 1 - k0
+        A = np.column_stack([y[k0 : N - 1], u[0:m], u[1 : m + 1], np.ones(m)])
+        b = y[k0 + 1 : N]
+        coef, *_ = np.linalg.lstsq(A, b, rcond=None)
+        ssr = float(np.sum((A @ coef - b) ** 2))
+        if best is None or ssr < best[0]:
+            best = (ssr, n, coef)
+    if best is None:
+        raise IdentifyError("too few samples for a fit")
+    _, n, coef = best
+    a = float(min(max(coef[0], 1e-6), 1.0 - 1e-6))
+    w = -math.log(a) / h
+    b2 = float(coef[2])
+    f = 0.0
+    if 0.0 < b2 < 1.0 - a:
+        f = 1.0 - math.log(1.0 - b2) / math.log(a)
+    f = min(max(f, 0.0), 1.0)
+    return w, (n + f) * h
+
+
+def _simulate(u: np.ndarray, h: float, w: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Responses (C, N) of the first order + delay to ``u`` for C candidates, from rest."""
+    N = u.size
+    a = np.exp(-w * h)
+    n = np.floor(d / h + 1e-9).astype(int)
+    f = d / h - n
+    a1f = a ** (1.0 - f)
+    b1 = a1f - a
+    b2 = 1.0 - a1f
+    idx = np.arange(N)[None, :] - n[:, None]
+    u0 = np.where(idx >= 0, u[np.clip(idx, 0, N - 1)], 0.0)
+    u1 = np.where(idx - 1 >= 0, u[np.clip(idx - 1, 0, N - 1)], 0.0)
+    v = b1[:, None] * u1 + b2[:, None] * u0
+    x = np.zeros(w.size)
+    out = np.empty((w.size, N))
+    for k in range(N):
+        out[:, k] = x
+        x = a * x + v[:, k]
+    return out
+
+
+def fit_first_order_delay(
+    u: np.ndarray,
+    y: np.ndarray,
+    h: float,
+    axis: str,
+    source: str,
+    unit: str,
+    scale: float = 1.0,
+    max_delay: float = MAX_DELAY_S,
+    extra: np.ndarray | None = None,
+) -> AxisFit:
+    """Fit ``y = K x + c``, ``x`` the first order + delay response to ``u`` (sampled every ``h``
+    s; the input held over each sample). ``scale`` converts the units for the report;
+    ``extra`` (n, m): nuisance regressors fitted alongside (e.g. the body drag's velocity)."""
+    E = None
+    if extra is not None:
+        E = np.asarray(extra, float).reshape(len(y), -1)
+        E = E - E.mean(axis=0)
+    u = np.asarray(u, float) - float(np.mean(u[:10]))
+    y = np.asarray(y, float)
+    w0, d0 = _arx_start(u, y - float(np.mean(y[:10])), h, int(max_delay / h))
+    w0 = min(max(w0, 0.3), 300.0)
+    sst = float(np.sum((y - y.mean()) ** 2))
+    span_w, span_d = 0.5, 4.0 * h
+    best = None
+    for _ in range(6):
+        ws = w0 * np.exp(np.linspace(-span_w, span_w, 25))
+        ds = np.clip(d0 + np.linspace(-span_d, span_d, 25), 0.0, max_delay)
+        W, D = np.meshgrid(ws, ds, indexing="ij")
+        X = _simulate(u, h, W.ravel(), D.ravel())
+        Xc = X - X.mean(axis=1, keepdims=True)
+        yc = y - y.mean()
+        if E is None:
+            sxx = np.sum(Xc * Xc, axis=1)
+            sxy = Xc @ yc
+            K = np.where(sxx > 0, sxy / np.maximum(sxx, 1e-300), 0.0)
+            ssr = sst - K * sxy
+        else:
+            # y = K x + E beta + c per candidate: normal equations of [x, E] (centred).
+            m = E.shape[1]
+            A = np.empty((Xc.shape[0], m + 1, m + 1))
+            A[:, 0, 0] = np.sum(Xc * Xc, axis=1)
+            A[:, 0, 1:] = A[:, 1:, 0] = Xc @ E
+            A[:, 1:, 1:] = E.T @ E
+            bvec = np.empty((Xc.shape[0], m + 1))
+            bvec[:, 0] = Xc @ yc
+            bvec[:, 1:] = E.T @ yc
+            sol = np.linalg.solve(A + 1e-12 * np.eye(m + 1), bvec[:, :, None])[:, :, 0]
+            K = sol[:, 0]
+            ssr = sst - np.sum(sol * bvec, axis=1)
+        i = int(np.argmin(ssr))
+        best = (float(ssr[i]), float(W.ravel()[i]), float(D.ravel()[i]), float(K[i]))
+        iw, idd = divmod(i, ds.size)
+        at_edge = iw in (0, ws.size - 1) or (idd in (0, ds.size - 1) and 0.0 < ds[idd] < max_delay)
+        w0, d0 = best[1], best[2]
+        if not at_edge:
+            span_w, span_d = span_w / 4.0, span_d / 4.0
+            if span_d < 2e-5:
+                break
+    assert best is not None
+    ssr, w, d, K = best
+    r2 = 1.0 - ssr / sst if sst > 0 else 0.0
+    return AxisFit(
+        axis,
+        source,
+        w,
+        d,
+        K,
+        r2,
+        math.sqrt(max(ssr, 0.0) / y.size) * scale,
+        int(y.size),
+        float(np.std(u)) * scale,
+        unit,
+    )
+
+
+# ------------------------------------------------------------------------- the flight log
+REQUIRED_COLUMNS = (
+    "t",
+    *[f"sp_q{a}" for a in "wxyz"],
+    "sp_thrust",
+    *[f"att_q{a}" for a in "wxyz"],
+    *[f"p_{b}_{a}" for b in ("L", "Q") for a in "xyz"],
+)
+
+
+def _euler(q: np.ndarray) -> np.ndarray:
+    """(n, 4) quaternions (w, x, y, z) -> (n, 3) roll, pitch, yaw (rad, ZYX), yaw unwrapped."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    return np.column_stack([roll, pitch, yaw])
+
+
+def _resample(t: np.ndarray, x: np.ndarray, tg: np.ndarray, hold: bool) -> np.ndarray:
+    """Columns of ``x`` on the uniform grid ``tg``: held (a set point) or interpolated."""
+    if hold:
+        i = np.clip(np.searchsorted(t, tg + 1e-9, side="right") - 1, 0, t.size - 1)
+        return x[i]
+    return np.column_stack([np.interp(tg, t, x[:, j]) for j in range(x.shape[1])])
+
+
+def _mocap_tilt(
+    pQ: np.ndarray, pL: np.ndarray, yaw: np.ndarray, h: float, m_Q: float, m_L: float, g: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Roll, pitch of the thrust direction (rad) and the thrust (N) from both bodies' mocap
+    positions: the thrust vector is m_Q a_Q + m_L a_L - m_A g e3 (NED, cable internal)."""
+    aQ = np.zeros_like(pQ)
+    aL = np.zeros_like(pL)
+    aQ[1:-1] = (pQ[2:] - 2 * pQ[1:-1] + pQ[:-2]) / (h * h)
+    aL[1:-1] = (pL[2:] - 2 * pL[1:-1] + pL[:-2]) / (h * h)
+    aQ[0], aQ[-1], aL[0], aL[-1] = aQ[1], aQ[-2], aL[1], aL[-2]
+    f = m_Q * aQ + m_L * aL
+    f[:, 2] -= (m_Q + m_L) * g
+    b3 = -f / np.linalg.norm(f, axis=1, keepdims=True)  # body z axis (down through the belly)
+    c, s = np.cos(yaw), np.sin(yaw)
+    bx = c * b3[:, 0] + s * b3[:, 1]
+    by = -s * b3[:, 0] + c * b3[:, 1]
+    roll = np.arctan2(-by, np.hypot(bx, b3[:, 2]))
+    pitch = np.arctan2(bx, b3[:, 2])
+    return np.column_stack([roll, pitch]), np.linalg.norm(f, axis=1)
+
+
+@dataclass
+class LogSeries:
+    """The engaged part of a flight log on a uniform grid."""
+
+    t: np.ndarray
+    h: float
+    sp_euler: np.ndarray  # (n, 3) rad
+    sp_thrust: np.ndarray
+    att_euler: np.ndarray  # (n, 3) rad
+    p_Q: np.ndarray
+    p_L: np.ndarray
+    v_Q: np.ndarray
+
+
+def log_series(data, where: str = "flight log") -> LogSeries:  # noqa: ANN001 - FlightLogData
+    """The rows where a set point was sent and the attitude and both bodies were measured,
+    engaged, resampled on the median period. IdentifyError names what is missing."""
+    missing = [c for c in REQUIRED_COLUMNS if c not in data.num]
+    if missing:
+        raise IdentifyError(
+            f"{where}: no column {', '.join(missing)} (not a companion flight log?)"
+        )
+    t = data.t
+    sp_q = np.column_stack([data.col(f"sp_q{a}") for a in "wxyz"])
+    att_q = np.column_stack([data.col(f"att_q{a}") for a in "wxyz"])
+    thr = data.col("sp_thrust")
+    pQ, pL, vQ = data.vec("p_Q"), data.vec("p_L"), data.vec("v_Q")
+    ok = np.isfinite(t) & np.isfinite(thr)
+    for a in (sp_q, att_q, pQ, pL):
+        ok &= np.all(np.isfinite(a), axis=1)
+    phase = data.text.get("phase")
+    if phase:
+        ok &= np.array([p == "ENGAGED" for p in phase])
+    idx = np.flatnonzero(ok)
+    if idx.size < 100:
+        raise IdentifyError(
+            f"{where}: {idx.size} engaged rows with a set point, a measured attitude and both "
+            "bodies' mocap positions (need >= 100)"
+        )
+    # The longest run of consecutive good rows: a fit across a gap would see a step that was not.
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    starts = np.concatenate([[0], breaks + 1])
+    ends = np.concatenate([breaks + 1, [idx.size]])
+    j = int(np.argmax(ends - starts))
+    sel = idx[starts[j] : ends[j]]
+    ts = t[sel]
+    dts = np.diff(ts)
+    h = float(np.median(dts))
+    if not h > 0:
+        raise IdentifyError(f"{where}: the time column t does not increase")
+    tg = np.arange(ts[0], ts[-1] + 0.5 * h, h)
+    return LogSeries(
+        tg,
+        h,
+        _resample(ts, _euler(sp_q[sel]), tg, hold=True),
+        _resample(ts, thr[sel, None], tg, hold=True)[:, 0],
+        _resample(ts, _euler(att_q[sel]), tg, hold=False),
+        _resample(ts, pQ[sel], tg, hold=False),
+        _resample(ts, pL[sel], tg, hold=False),
+        _resample(ts, vQ[sel], tg, hold=False)
+        if np.all(np.isfinite(vQ[sel]))
+        else np.zeros_like(pQ[sel][:1].repeat(tg.size, 0)),
+    )
+
+
+def identify_flight(
+    data,  # noqa: ANN001 - FlightLogData
+    quad_mass: float,
+    load_mass: float,
+    gravity: float = G_DEFAULT,
+    autopilot=None,  # noqa: ANN001 - (AutopilotLog, offset_s) or None
+    where: str = "flight log",
+) -> IdentifyResult:
+    """All the fits of one flight log (see the module docstring); ``autopilot``: the autopilot's
+    own log and the offset (s) of its boot clock from the flight log's ``t``."""
+    s = log_series(data, where)
+    h = s.h
+    notes: list[str] = []
+    deg = math.degrees(1.0)
+    for i, ax in enumerate(("roll", "pitch")):
+        exc = float(np.std(s.sp_euler[:, i])) * deg
+        if exc < MIN_EXCITATION_DEG:
+            raise IdentifyError(
+                f"{where}: too little excitation on {ax}: the set point's std is {exc:.2f} deg "
+                f"(need >= {MIN_EXCITATION_DEG} deg: fly the identification mission, "
+                "mission.identify.enabled: true; docs/identify.md)"
+            )
+    # Hover: the vehicle nearly at rest.
+    speed = np.linalg.norm(np.gradient(s.p_Q, h, axis=0), axis=1)
+    hover = speed < 0.5
+    if hover.sum() * h < MIN_HOVER_S:
+        raise IdentifyError(
+            f"{where}: no hover segment: the vehicle was below 0.5 m/s for {hover.sum() * h:.1f} s "
+            f"of the engaged flight (need >= {MIN_HOVER_S:g} s)"
+        )
+
+    # 1. Set point -> reported attitude (roll, pitch, yaw).
+    att: dict[str, AxisFit] = {}
+    for i, ax in enumerate(("roll", "pitch", "yaw")):
+        exc = float(np.std(s.sp_euler[:, i])) * deg
+        if ax == "yaw" and exc < MIN_EXCITATION_DEG:
+            notes.append(f"yaw: set point std {exc:.2f} deg, too little to fit: not identified")
+            continue
+        att[ax] = fit_first_order_delay(
+            s.sp_euler[:, i], s.att_euler[:, i], h, ax, "telemetry", "deg", scale=deg
+        )
+
+    # 2. Set point -> the thrust tilt that mocap shows (same low-pass on both sides).
+    lp = MOCAP_LOWPASS_HZ
+    tilt, thrust_n = _mocap_tilt(
+        _lowpass(s.p_Q, h, lp),
+        _lowpass(s.p_L, h, lp),
+        s.att_euler[:, 2],
+        h,
+        quad_mass,
+        load_mass,
+        gravity,
+    )
+    # Same band-pass on both sides: the low-pass against the acceleration noise, the high-pass
+    # against the slow band where the position loop cancels disturbances (net force ~ 0).
+    hp = MOCAP_HIGHPASS_HZ
+    sp_f = _highpass(_lowpass(s.sp_euler, h, lp), h, hp)
+    tilt = _highpass(tilt, h, hp)
+    # The body drag tilts the net force against the velocity: fitted alongside (heading frame).
+    vQ = np.gradient(_lowpass(s.p_Q, h, lp), h, axis=0)
+    cy, sy = np.cos(s.att_euler[:, 2]), np.sin(s.att_euler[:, 2])
+    v_h = (
+        _highpass(cy * vQ[:, 0] + sy * vQ[:, 1], h, hp),
+        _highpass(-sy * vQ[:, 0] + cy * vQ[:, 1], h, hp),
+    )
+    mocap: dict[str, AxisFit] = {}
+    for i, ax in enumerate(("roll", "pitch")):
+        mocap[ax] = fit_first_order_delay(
+            sp_f[:, i],
+            tilt[:, i],
+            h,
+            ax,
+            "mocap",
+            "deg",
+            scale=deg,
+            extra=v_h[1 - i][:, None],
+        )
+
+    # 3. Thrust: throttle -> the thrust along the body axis (mocap accelerations).
+    cos_t = np.cos(s.att_euler[:, 0]) * np.cos(s.att_euler[:, 1])
+    m_A = quad_mass + load_mass
+    T = thrust_n  # |m_Q a_Q + m_L a_L - m_A g e3|: the thrust's magnitude
+    thrust_fit: AxisFit | None = None
+    slope_ratio: float | None = None
+    if float(np.std(s.sp_thrust)) >= MIN_EXCITATION_THRUST:
+        thrust_fit = fit_first_order_delay(
+            _lowpass(s.sp_thrust, h, lp),
+            T,
+            h,
+            "thrust",
+            "mocap",
+            "N",
+        )
+        thrust_fit.excitation = float(np.std(s.sp_thrust))
+        thrust_fit.unit = "N"
+    else:
+        notes.append(
+            f"thrust: throttle std {np.std(s.sp_thrust):.4f}, too little for its dynamics and "
+            "slope: the hover throttle alone is identified"
+        )
+    hv = hover & (cos_t > 0.9)
+    u_mean = float(np.mean(s.sp_thrust[hv]))
+    T_mean = float(np.mean(T[hv]))
+    hover_throttle = u_mean * m_A * gravity / T_mean
+    if thrust_fit is not None:
+        slope_ratio = thrust_fit.gain * hover_throttle / (m_A * gravity)
+        if abs(slope_ratio - 1.0) > 0.1:
+            notes.append(
+                f"thrust: the slope at hover is {slope_ratio:.2f} x the line through zero: the "
+                "thrust curve is not linear in the throttle (the vehicle file keeps the linear "
+                "model through the hover point)"
+            )
+
+    # 4. Delays: telemetry path minus mocap path (roll and pitch agree if the model holds).
+    dd = [att[a].delay_s - mocap[a].delay_s for a in ("roll", "pitch")]
+    diff = float(np.mean(dd))
+    inner: dict[str, tuple[float, float]] = {}
+    if autopilot is not None:
+        inner_ap, note = _autopilot_inner(autopilot, h)
+        notes.append(note)
+        att_delay = max(0.0, float(np.mean([att[a].delay_s - inner_ap[a][1] for a in inner_ap])))
+        mocap_latency = max(
+            0.0, float(np.mean([mocap[a].delay_s - inner_ap[a][1] for a in ("roll", "pitch")]))
+        )
+        delay_note = (
+            "inner loop from the autopilot's own log (its set point and attitude on one clock); "
+            "the set-point transport delay is taken as 0, so telemetry and mocap delays hold it"
+        )
+        for a, v in inner_ap.items():
+            inner[a] = v
+    else:
+        att_delay, mocap_latency = max(0.0, diff), max(0.0, -diff)
+        delay_note = (
+            "companion log only: the telemetry path minus the mocap path is "
+            f"{1e3 * diff:+.1f} ms (roll {1e3 * dd[0]:+.1f}, pitch {1e3 * dd[1]:+.1f}); the "
+            "smaller path is the inner loop's and the excess the other delay's (a shared clock, "
+            "the autopilot log, splits them)"
+        )
+    for a in ("roll", "pitch", "yaw"):
+        if a in inner or a not in att:
+            continue
+        f = att[a]
+        inner[a] = (f.bandwidth_rad_s, max(0.0, f.delay_s - att_delay))
+    if thrust_fit is not None:
+        inner["thrust"] = (thrust_fit.bandwidth_rad_s, max(0.0, thrust_fit.delay_s - mocap_latency))
+
+    # 5. Cable length.
+    L = np.linalg.norm(s.p_L - s.p_Q, axis=1)
+    p5, p50, p95 = np.percentile(L, [5, 50, 95])
+    return IdentifyResult(
+        sample_s=h,
+        duration_s=float(s.t[-1] - s.t[0]),
+        attitude=att,
+        mocap=mocap,
+        thrust=thrust_fit,
+        inner=inner,
+        hover_throttle=hover_throttle,
+        hover_samples=int(hv.sum()),
+        thrust_slope_ratio=slope_ratio,
+        mocap_latency_s=mocap_latency,
+        attitude_delay_s=att_delay,
+        delay_note=delay_note,
+        cable_length_m=float(p50),
+        cable_spread_m=float(0.5 * (p95 - p5)),
+        cable_samples=int(L.size),
+        notes=notes,
+    )
+
+
+def _autopilot_inner(autopilot, h: float) -> tuple[dict[str, tuple[float, float]], str]:  # noqa: ANN001
+    """Roll/pitch/yaw of the autopilot's own set point against its own attitude estimate."""
+    ap, _offset = autopilot
+    t0 = max(ap.t_sp[0], ap.t_att[0])
+    t1 = min(ap.t_sp[-1], ap.t_att[-1])
+    if t1 - t0 < 5.0:
+        raise IdentifyError(
+            f"{ap.path}: its set point and attitude overlap for {max(t1 - t0, 0):.1f} s (need 5)"
+        )
+    hh = min(h, float(np.median(np.diff(ap.t_att))))
+    tg = np.arange(t0, t1, hh)
+    sp = _resample(ap.t_sp, np.radians(ap.sp_deg), tg, hold=True)
+    at = _resample(ap.t_att, np.radians(ap.att_deg), tg, hold=False)
+    sp[:, 2], at[:, 2] = np.unwrap(sp[:, 2]), np.unwrap(at[:, 2])
+    out: dict[str, tuple[float, float]] = {}
+    lines = []
+    for i, ax in enumerate(("roll", "pitch", "yaw")):
+        if np.std(sp[:, i]) < math.radians(MIN_EXCITATION_DEG):
+            continue
+        f = fit_first_order_delay(
+            sp[:, i], at[:, i], hh, ax, "autopilot log", "deg", math.degrees(1)
+        )
+        out[ax] = (f.bandwidth_rad_s, f.delay_s)
+        lines.append(f.line())
+    if "roll" not in out or "pitch" not in out:
+        raise IdentifyError(f"{ap.path}: too little roll/pitch excitation in its set point")
+    return out, "autopilot log: " + "; ".join(lines)
