@@ -108,7 +108,9 @@ class CycleRecord:
 def _f(x: float | None) -> str:
     if x is None or not math.isfinite(x):
         return ""
-    return f"{x:.6g}"
+    # 7 digits: 1 um at 1 m, so second differences of mocap positions (companion identify) are
+    # not quantisation (6 digits gave 0.1 N steps in a 1 kg vehicle's thrust at 100 Hz).
+    return f"{x:.7g}"
 
 
 def _vec(v: tuple[float, ...] | None, n: int) -> list[str]:

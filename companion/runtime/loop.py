@@ -47,6 +47,7 @@ from typing import Any
 
 from companion.config import Config
 from companion.control.base import Controller, make_controller
+from companion.control.excitation import make_doublets
 from companion.control.setpoint import SetpointConverter
 from companion.mavlink.streams import RESULT_NAMES
 from companion.mocap.lockstep import SimClock, encode_ack
@@ -187,6 +188,8 @@ class Runtime:
         self.supervisor = Supervisor(cfg)
         self.sm = FlightStateMachine(cfg, dry_run=self.dry_run)
         self.controller: Controller = make_controller(cfg)
+        # Identification doublets (mission.identify), added after the controller, before the gate.
+        self.doublets = make_doublets(cfg.mission.identify)
         # What the autopilot says (filled by the preflight): hover throttle, angle boost.
         self.autopilot_params: dict[str, float | None] = {}
         self.ap_hover_throttle: float | None = None
@@ -778,6 +781,8 @@ class Runtime:
                 cmd = self.controller.step(st, ref, dt)
                 # Thrust projected on the measured body axis whenever the attitude is fresh.
                 sp = conv.convert(cmd, att, now)
+                if self.doublets is not None:
+                    sp = self.doublets.apply(sm.mission_time(now), sp)
                 safe = sup.gate(sp)
                 if safe is None:
                     raise FloatingPointError(f"non-finite set point {sp}")

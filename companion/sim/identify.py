@@ -14,13 +14,15 @@ Models and methods (pure numpy, no I/O):
   it (``y = K x(u; w, d) + c``, with gain ``K`` and offset ``c`` solved in closed form per grid
   point) picks the best ``w`` and ``d``. Output error is unbiased by measurement noise on ``y``.
 - **Two views of the attitude**: the set point against the attitude the autopilot reports
-  (``att_q``: inner loop + set-point transport + telemetry delay) and against the tilt of the
-  thrust that mocap shows (the thrust vector is ``m_Q a_Q + m_L a_L - m_A g e3`` of both bodies'
-  accelerations, the cable being internal: inner loop + transport + mocap latency). Their delay
-  difference is ``attitude_delay - mocap_latency``; the split between the three delays needs a
-  shared clock, which only the autopilot's own log gives (its set point and attitude on one
-  clock: the inner loop alone). Without it, the smaller of the two is the loop's and the excess
-  goes to the other delay: the companion sees the same loop either way.
+  (``att_q``) gives the loop as the companion sees it: inner loop + set-point transport +
+  telemetry delay. The tilt of the thrust that mocap shows (the thrust vector is
+  ``m_Q a_Q + m_L a_L - m_A g e3`` of both bodies' accelerations, the cable being internal)
+  against that reported attitude gives ``mocap_latency - attitude_delay``, a pure lag (fitted
+  on a 0.5 ms grid; about +-2 ms at 0.5 mm of mocap noise, so below 3 ms it is taken as 0).
+  The inner loop cannot be split from the telemetry delay without a shared clock, which only
+  the autopilot's own log gives (its set point and attitude on one clock: the inner loop
+  alone; the set-point transport delay is then taken as 0). Without it, the later path holds
+  the difference and the inner loop the rest: the companion sees the same loop either way.
 - **Thrust**: ``T = (m_A g - m_Q a_Qz - m_L a_Lz) / cos(tilt)``, NED; the hover throttle is the
   mean throttle over the mean thrust times the weight (linear through zero, as both firmwares
   scale); the doublets' local slope against that line measures the curvature.
@@ -41,11 +43,19 @@ import numpy as np
 
 G_DEFAULT = 9.81
 MAX_DELAY_S = 0.25
+MAX_LAG_S = 0.1
 MIN_EXCITATION_DEG = 0.5  # std of the set point's angle over the window
 MIN_EXCITATION_THRUST = 0.005  # std of the normalised thrust
 MIN_HOVER_S = 2.0
-MOCAP_LOWPASS_HZ = 5.0
+WARMUP_S = 1.5
+# The mocap path splits the delays only when it is this clear.
+MIN_R2_DELAY_SPLIT = 0.95
+MAX_DELAY_SPLIT_SPREAD_S = 0.005
+# The mocap lag's accuracy at 0.5 mm mocap noise and 4 deg doublets (+-2 ms measured).
+LAG_RESOLUTION_S = 0.003
+MOCAP_LOWPASS_HZ = 2.5
 MOCAP_HIGHPASS_HZ = 0.3
+THRUST_LOWPASS_HZ = 5.0
 
 
 class IdentifyError(ValueError):
@@ -77,13 +87,81 @@ class AxisFit:
 
 
 @dataclass
+class LagFit:
+    """``y(t) = K x(t - lag) + c``: one measurement of a signal against another."""
+
+    axis: str
+    lag_s: float
+    gain: float
+    r2: float
+    residual_rms: float
+    samples: int
+    unit: str
+
+    def line(self) -> str:
+        return (
+            f"{self.axis:6s} (mocap tilt vs telemetry): lag {1e3 * self.lag_s:+5.1f} ms, gain "
+            f"{self.gain:.3f}; R^2 {self.r2:.4f}, residual {self.residual_rms:.3g} {self.unit} "
+            f"rms, {self.samples} samples"
+        )
+
+
+def fit_lag(
+    x: np.ndarray,
+    y: np.ndarray,
+    h: float,
+    axis: str,
+    extra: np.ndarray | None = None,
+    scale: float = 1.0,
+    max_lag: float = MAX_LAG_S,
+    unit: str = "deg",
+) -> LagFit:
+    """The lag (s, either sign, 0.5 ms grid then a parabola) of ``y`` behind ``x``, with gain,
+    offset and an optional nuisance regressor ``extra``; ``x`` interpolated linearly."""
+    t = np.arange(x.size) * h
+    k0, k1 = int(WARMUP_S / h), x.size - int(max_lag / h) - 2
+    if k1 - k0 < 100:
+        raise IdentifyError("too few samples for the mocap lag")
+    yy = y[k0:k1] - y[k0:k1].mean()
+    sst = float(yy @ yy)
+    e = None if extra is None else extra[k0:k1] - extra[k0:k1].mean()
+    taus = np.arange(-max_lag, max_lag + 1e-12, 0.0005)
+    ssr = np.empty(taus.size)
+    gains = np.empty(taus.size)
+    for j, tau in enumerate(taus):
+        xs = np.interp(t[k0:k1] - tau, t, x)
+        xs = xs - xs.mean()
+        A = xs[:, None] if e is None else np.column_stack([xs, e])
+        coef, *_ = np.linalg.lstsq(A, yy, rcond=None)
+        r = yy - A @ coef
+        ssr[j], gains[j] = float(r @ r), float(coef[0])
+    i = int(np.argmin(ssr))
+    lag = float(taus[i])
+    if 0 < i < taus.size - 1:  # parabola through the three best
+        a, b, c = ssr[i - 1], ssr[i], ssr[i + 1]
+        den = a - 2 * b + c
+        if den > 0:
+            lag += 0.5 * (a - c) / den * (taus[1] - taus[0])
+    n = k1 - k0
+    return LagFit(
+        axis,
+        lag,
+        gains[i],
+        1.0 - ssr[i] / sst if sst > 0 else 0.0,
+        math.sqrt(ssr[i] / n) * scale,
+        n,
+        unit,
+    )
+
+
+@dataclass
 class IdentifyResult:
     """Everything ``companion identify`` found."""
 
     sample_s: float
     duration_s: float
     attitude: dict[str, AxisFit]  # roll, pitch, yaw against the telemetry (or autopilot log)
-    mocap: dict[str, AxisFit]  # roll, pitch against the mocap thrust tilt
+    mocap: dict[str, LagFit]  # roll, pitch: the mocap thrust tilt against the telemetry
     thrust: AxisFit | None
     inner: dict[str, tuple[float, float]]  # axis -> (bandwidth, delay) for plant.identified
     hover_throttle: float
@@ -121,7 +199,7 @@ def _lowpass(x: np.ndarray, h: float, hz: float, stages: int = 4) -> np.ndarray:
     return y
 
 
-def _highpass(x: np.ndarray, h: float, hz: float, stages: int = 2) -> np.ndarray:
+def _highpass(x: np.ndarray, h: float, hz: float, stages: int = 3) -> np.ndarray:
     """``x`` minus its cascaded low-pass: removes the slow band (bias, the position loop's
     compensation of slow disturbances), along axis 0."""
     y = np.array(x, dtype=float)
@@ -189,26 +267,37 @@ def fit_first_order_delay(
     scale: float = 1.0,
     max_delay: float = MAX_DELAY_S,
     extra: np.ndarray | None = None,
+    bandwidth: float | None = None,
 ) -> AxisFit:
     """Fit ``y = K x + c``, ``x`` the first order + delay response to ``u`` (sampled every ``h``
     s; the input held over each sample). ``scale`` converts the units for the report;
-    ``extra`` (n, m): nuisance regressors fitted alongside (e.g. the body drag's velocity)."""
+    ``extra`` (n, m): nuisance regressors fitted alongside (e.g. the body drag's velocity);
+    ``bandwidth``: held at this value, only the delay (and gain, offset) fitted."""
+    u = np.asarray(u, float) - float(np.mean(u[:10]))
+    y_all = np.asarray(y, float)
+    w0, d0 = _arx_start(u, y_all - float(np.mean(y_all[:10])), h, int(max_delay / h))
+    # The simulation starts from rest, the vehicle did not: the first WARMUP_S are not scored.
+    k0 = min(int(WARMUP_S / h), y_all.size // 4)
+    y = y_all[k0:]
     E = None
     if extra is not None:
-        E = np.asarray(extra, float).reshape(len(y), -1)
+        E = np.asarray(extra, float).reshape(y_all.size, -1)[k0:]
         E = E - E.mean(axis=0)
-    u = np.asarray(u, float) - float(np.mean(u[:10]))
-    y = np.asarray(y, float)
-    w0, d0 = _arx_start(u, y - float(np.mean(y[:10])), h, int(max_delay / h))
     w0 = min(max(w0, 0.3), 300.0)
+    if bandwidth is not None:
+        w0 = bandwidth
+        d0 = 0.5 * max_delay
     sst = float(np.sum((y - y.mean()) ** 2))
     span_w, span_d = 0.5, 4.0 * h
+    nw = 25
+    if bandwidth is not None:
+        span_w, span_d, nw = 0.0, 0.5 * max_delay, 1
     best = None
-    for _ in range(6):
-        ws = w0 * np.exp(np.linspace(-span_w, span_w, 25))
+    for _ in range(8):
+        ws = w0 * np.exp(np.linspace(-span_w, span_w, nw))
         ds = np.clip(d0 + np.linspace(-span_d, span_d, 25), 0.0, max_delay)
         W, D = np.meshgrid(ws, ds, indexing="ij")
-        X = _simulate(u, h, W.ravel(), D.ravel())
+        X = _simulate(u, h, W.ravel(), D.ravel())[:, k0:]
         Xc = X - X.mean(axis=1, keepdims=True)
         yc = y - y.mean()
         if E is None:
@@ -232,7 +321,9 @@ def fit_first_order_delay(
         i = int(np.argmin(ssr))
         best = (float(ssr[i]), float(W.ravel()[i]), float(D.ravel()[i]), float(K[i]))
         iw, idd = divmod(i, ds.size)
-        at_edge = iw in (0, ws.size - 1) or (idd in (0, ds.size - 1) and 0.0 < ds[idd] < max_delay)
+        at_edge = (ws.size > 1 and iw in (0, ws.size - 1)) or (
+            idd in (0, ds.size - 1) and 0.0 < ds[idd] < max_delay
+        )
         w0, d0 = best[1], best[2]
         if not at_edge:
             span_w, span_d = span_w / 4.0, span_d / 4.0
@@ -250,7 +341,7 @@ def fit_first_order_delay(
         r2,
         math.sqrt(max(ssr, 0.0) / y.size) * scale,
         int(y.size),
-        float(np.std(u)) * scale,
+        float(np.std(u[k0:])) * scale,
         unit,
     )
 
@@ -410,56 +501,48 @@ def identify_flight(
             s.sp_euler[:, i], s.att_euler[:, i], h, ax, "telemetry", "deg", scale=deg
         )
 
-    # 2. Set point -> the thrust tilt that mocap shows (same low-pass on both sides).
-    lp = MOCAP_LOWPASS_HZ
-    tilt, thrust_n = _mocap_tilt(
-        _lowpass(s.p_Q, h, lp),
-        _lowpass(s.p_L, h, lp),
+    # 2. The tilt that mocap shows against the attitude the telemetry reports: the same
+    # physical attitude through two delays; the lag between them is mocap minus telemetry.
+    lp, hp = MOCAP_LOWPASS_HZ, MOCAP_HIGHPASS_HZ
+    pQ_f = _lowpass(s.p_Q, h, lp)
+    tilt, _ = _mocap_tilt(
+        pQ_f, _lowpass(s.p_L, h, lp), s.att_euler[:, 2], h, quad_mass, load_mass, gravity
+    )
+    # Same band-pass on both sides: the low-pass against the acceleration noise, the high-pass
+    # against the slow band where the position loop cancels disturbances (net force ~ 0).
+    tilt = _highpass(tilt, h, hp)
+    att_f = _highpass(_lowpass(s.att_euler[:, :2], h, lp), h, hp)
+    mocap: dict[str, LagFit] = {}
+    for i, ax in enumerate(("roll", "pitch")):
+        mocap[ax] = fit_lag(att_f[:, i], tilt[:, i], h, ax, scale=deg)
+
+    # 3. Thrust: throttle -> the thrust along the body axis (mocap accelerations).
+    cos_t = np.cos(s.att_euler[:, 0]) * np.cos(s.att_euler[:, 1])
+    m_A = quad_mass + load_mass
+    # |m_Q a_Q + m_L a_L - m_A g e3|: the thrust's magnitude, on a wider low-pass than the tilt
+    # (a thrust loop is faster than the attitude's; its excitation is larger against the noise).
+    lpt = THRUST_LOWPASS_HZ
+    pQ_t = _lowpass(s.p_Q, h, lpt)
+    _, T = _mocap_tilt(
+        pQ_t,
+        _lowpass(s.p_L, h, lpt),
         s.att_euler[:, 2],
         h,
         quad_mass,
         load_mass,
         gravity,
     )
-    # Same band-pass on both sides: the low-pass against the acceleration noise, the high-pass
-    # against the slow band where the position loop cancels disturbances (net force ~ 0).
-    hp = MOCAP_HIGHPASS_HZ
-    sp_f = _highpass(_lowpass(s.sp_euler, h, lp), h, hp)
-    tilt = _highpass(tilt, h, hp)
-    # The body drag tilts the net force against the velocity: fitted alongside (heading frame).
-    vQ = np.gradient(_lowpass(s.p_Q, h, lp), h, axis=0)
-    cy, sy = np.cos(s.att_euler[:, 2]), np.sin(s.att_euler[:, 2])
-    v_h = (
-        _highpass(cy * vQ[:, 0] + sy * vQ[:, 1], h, hp),
-        _highpass(-sy * vQ[:, 0] + cy * vQ[:, 1], h, hp),
-    )
-    mocap: dict[str, AxisFit] = {}
-    for i, ax in enumerate(("roll", "pitch")):
-        mocap[ax] = fit_first_order_delay(
-            sp_f[:, i],
-            tilt[:, i],
-            h,
-            ax,
-            "mocap",
-            "deg",
-            scale=deg,
-            extra=v_h[1 - i][:, None],
-        )
-
-    # 3. Thrust: throttle -> the thrust along the body axis (mocap accelerations).
-    cos_t = np.cos(s.att_euler[:, 0]) * np.cos(s.att_euler[:, 1])
-    m_A = quad_mass + load_mass
-    T = thrust_n  # |m_Q a_Q + m_L a_L - m_A g e3|: the thrust's magnitude
     thrust_fit: AxisFit | None = None
     slope_ratio: float | None = None
     if float(np.std(s.sp_thrust)) >= MIN_EXCITATION_THRUST:
         thrust_fit = fit_first_order_delay(
-            _lowpass(s.sp_thrust, h, lp),
+            _lowpass(s.sp_thrust, h, lpt),
             T,
             h,
             "thrust",
             "mocap",
             "N",
+            extra=np.gradient(pQ_t[:, 2], h)[:, None],  # the body drag's vertical part
         )
         thrust_fit.excitation = float(np.std(s.sp_thrust))
         thrust_fit.unit = "N"
@@ -481,30 +564,44 @@ def identify_flight(
                 "model through the hover point)"
             )
 
-    # 4. Delays: telemetry path minus mocap path (roll and pitch agree if the model holds).
-    dd = [att[a].delay_s - mocap[a].delay_s for a in ("roll", "pitch")]
-    diff = float(np.mean(dd))
+    # 4. Delays: mocap minus telemetry (roll and pitch agree if the model holds).
+    lags = [mocap[a].lag_s for a in ("roll", "pitch")]
+    lag = float(np.mean(lags))
+    r2_min = min(mocap[a].r2 for a in ("roll", "pitch"))
+    seen = (
+        f"mocap lags the attitude telemetry by {1e3 * lag:+.1f} ms (roll {1e3 * lags[0]:+.1f}, "
+        f"pitch {1e3 * lags[1]:+.1f}; R^2 >= {r2_min:.3f})"
+    )
+    clear = r2_min >= MIN_R2_DELAY_SPLIT and abs(lags[0] - lags[1]) <= MAX_DELAY_SPLIT_SPREAD_S
+    if clear and abs(lag) < LAG_RESOLUTION_S:
+        lag = 0.0
+        seen += f": within the {1e3 * LAG_RESOLUTION_S:.0f} ms resolution, taken as 0"
+    elif not clear:
+        lag = 0.0
+        seen += (
+            f": too uncertain (need R^2 >= {MIN_R2_DELAY_SPLIT} and roll, pitch within "
+            f"{1e3 * MAX_DELAY_SPLIT_SPREAD_S:.0f} ms), taken as 0"
+        )
+        notes.append("delays: " + seen)
     inner: dict[str, tuple[float, float]] = {}
     if autopilot is not None:
         inner_ap, note = _autopilot_inner(autopilot, h)
         notes.append(note)
-        att_delay = max(0.0, float(np.mean([att[a].delay_s - inner_ap[a][1] for a in inner_ap])))
-        mocap_latency = max(
-            0.0, float(np.mean([mocap[a].delay_s - inner_ap[a][1] for a in ("roll", "pitch")]))
+        att_delay = max(
+            0.0, float(np.mean([att[a].delay_s - inner_ap[a][1] for a in ("roll", "pitch")]))
         )
+        mocap_latency = max(0.0, att_delay + lag)
         delay_note = (
-            "inner loop from the autopilot's own log (its set point and attitude on one clock); "
-            "the set-point transport delay is taken as 0, so telemetry and mocap delays hold it"
+            f"{seen}; the inner loop from the autopilot's own log (its set point and attitude on "
+            "one clock), the set-point transport delay taken as 0 (it is in the telemetry delay)"
         )
-        for a, v in inner_ap.items():
-            inner[a] = v
+        inner.update(inner_ap)
     else:
-        att_delay, mocap_latency = max(0.0, diff), max(0.0, -diff)
+        att_delay, mocap_latency = max(0.0, -lag), max(0.0, lag)
         delay_note = (
-            "companion log only: the telemetry path minus the mocap path is "
-            f"{1e3 * diff:+.1f} ms (roll {1e3 * dd[0]:+.1f}, pitch {1e3 * dd[1]:+.1f}); the "
-            "smaller path is the inner loop's and the excess the other delay's (a shared clock, "
-            "the autopilot log, splits them)"
+            f"companion log only: {seen}; the later of the two paths holds the difference and the "
+            "inner loop the rest (the companion sees the same loop; only a shared clock, the "
+            "autopilot log, splits the inner loop from the telemetry delay)"
         )
     for a in ("roll", "pitch", "yaw"):
         if a in inner or a not in att:
