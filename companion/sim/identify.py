@@ -53,6 +53,8 @@ MIN_R2_DELAY_SPLIT = 0.95
 MAX_DELAY_SPLIT_SPREAD_S = 0.005
 # The mocap lag's accuracy at 0.5 mm mocap noise and 4 deg doublets (+-2 ms measured).
 LAG_RESOLUTION_S = 0.003
+MIN_R2_WRITE = 0.9  # a fit below this is reported, not written
+MAX_BANDWIDTH = 200.0  # plant.identified's bound
 MOCAP_LOWPASS_HZ = 2.5
 MOCAP_HIGHPASS_HZ = 0.3
 THRUST_LOWPASS_HZ = 5.0
@@ -512,9 +514,19 @@ def identify_flight(
     # against the slow band where the position loop cancels disturbances (net force ~ 0).
     tilt = _highpass(tilt, h, hp)
     att_f = _highpass(_lowpass(s.att_euler[:, :2], h, lp), h, hp)
+    # Body drag tilts the net force against the velocity, which looks like a lead: the lag is
+    # also fitted with the velocity as a regressor, and the two must agree (below).
+    vQ = np.gradient(pQ_f, h, axis=0)
+    cy, sy = np.cos(s.att_euler[:, 2]), np.sin(s.att_euler[:, 2])
+    v_h = (
+        _highpass(cy * vQ[:, 0] + sy * vQ[:, 1], h, hp),
+        _highpass(-sy * vQ[:, 0] + cy * vQ[:, 1], h, hp),
+    )
     mocap: dict[str, LagFit] = {}
+    drag_lags: list[float] = []
     for i, ax in enumerate(("roll", "pitch")):
         mocap[ax] = fit_lag(att_f[:, i], tilt[:, i], h, ax, scale=deg)
+        drag_lags.append(fit_lag(att_f[:, i], tilt[:, i], h, ax, v_h[1 - i], scale=deg).lag_s)
 
     # 3. Thrust: throttle -> the thrust along the body axis (mocap accelerations).
     cos_t = np.cos(s.att_euler[:, 0]) * np.cos(s.att_euler[:, 1])
@@ -572,15 +584,21 @@ def identify_flight(
         f"mocap lags the attitude telemetry by {1e3 * lag:+.1f} ms (roll {1e3 * lags[0]:+.1f}, "
         f"pitch {1e3 * lags[1]:+.1f}; R^2 >= {r2_min:.3f})"
     )
-    clear = r2_min >= MIN_R2_DELAY_SPLIT and abs(lags[0] - lags[1]) <= MAX_DELAY_SPLIT_SPREAD_S
+    drag_shift = max(abs(a - b) for a, b in zip(lags, drag_lags))
+    seen += f", {1e3 * drag_shift:.1f} ms apart with the body drag fitted"
+    clear = (
+        r2_min >= MIN_R2_DELAY_SPLIT
+        and abs(lags[0] - lags[1]) <= MAX_DELAY_SPLIT_SPREAD_S
+        and drag_shift <= MAX_DELAY_SPLIT_SPREAD_S
+    )
     if clear and abs(lag) < LAG_RESOLUTION_S:
         lag = 0.0
         seen += f": within the {1e3 * LAG_RESOLUTION_S:.0f} ms resolution, taken as 0"
     elif not clear:
         lag = 0.0
         seen += (
-            f": too uncertain (need R^2 >= {MIN_R2_DELAY_SPLIT} and roll, pitch within "
-            f"{1e3 * MAX_DELAY_SPLIT_SPREAD_S:.0f} ms), taken as 0"
+            f": too uncertain (need R^2 >= {MIN_R2_DELAY_SPLIT}, and roll, pitch and the fit "
+            f"with the drag within {1e3 * MAX_DELAY_SPLIT_SPREAD_S:.0f} ms), taken as 0"
         )
         notes.append("delays: " + seen)
     inner: dict[str, tuple[float, float]] = {}
@@ -607,9 +625,27 @@ def identify_flight(
         if a in inner or a not in att:
             continue
         f = att[a]
+        if f.r2 < MIN_R2_WRITE:
+            notes.append(
+                f"{a}: R^2 {f.r2:.3f} < {MIN_R2_WRITE}: a first order + delay does not describe "
+                "it; left out of the vehicle file (the default stays)"
+            )
+            continue
         inner[a] = (f.bandwidth_rad_s, max(0.0, f.delay_s - att_delay))
-    if thrust_fit is not None:
+    if thrust_fit is not None and thrust_fit.r2 >= MIN_R2_WRITE:
         inner["thrust"] = (thrust_fit.bandwidth_rad_s, max(0.0, thrust_fit.delay_s - mocap_latency))
+    elif thrust_fit is not None:
+        notes.append(
+            f"thrust: R^2 {thrust_fit.r2:.3f} < {MIN_R2_WRITE}: its dynamics are left out of the "
+            "vehicle file (the hover throttle is kept)"
+        )
+    for a, (bw, d) in list(inner.items()):
+        if bw > MAX_BANDWIDTH:  # faster than the schema (and the log's rate) can tell
+            notes.append(
+                f"{a}: bandwidth {bw:.0f} rad/s is beyond what a {1e3 * h:.0f} ms log resolves: "
+                f"written as {MAX_BANDWIDTH:g}"
+            )
+            inner[a] = (MAX_BANDWIDTH, d)
 
     # 5. Cable length.
     L = np.linalg.norm(s.p_L - s.p_Q, axis=1)

@@ -1,0 +1,303 @@
+"""Issue 16, item 3: the identified inner loop (plant.inner_loop: identified), the identification
+doublets, and ``companion identify`` recovering the known parameters of simulated flights."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from companion.config import ConfigError, load_config
+from companion.config.core import AxisResponse, IdentifiedInnerLoop, IdentifyExcitation
+from companion.control.excitation import Doublets
+from companion.control.setpoint import Setpoint
+from companion.geometry import body_z_of, euler_from_quat, quat_from_euler, tilt_of
+from companion.model.airframe import Airframe
+from companion.model.inner_loop.base import AttitudeTarget
+from companion.model.inner_loop.identified import IdentifiedInnerLoopModel
+from companion.runtime.flightlog import FlightLog
+from companion.runtime.logread import read_flightlog
+from companion.runtime.supervisor import Supervisor
+from companion.sim.identify import IdentifyError, identify_flight
+from companion.sim.offline import simulate
+from companion.sim.scenarios import with_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
+
+# The known vehicle: px4-sih's airframe behind an identified inner loop with these responses, a
+# 0.55 m cable and 22 N of full thrust (true hover throttle 10.30 N / 22 N = 0.468, while the
+# companion's thrust model says 0.515: the hold's integrator finds the true one).
+KNOWN = {
+    "roll": (7.0, 0.030),
+    "pitch": (9.0, 0.020),
+    "yaw": (3.0, 0.015),
+    "thrust": (15.0, 0.010),
+}
+CABLE = 0.55
+FULL_THRUST = 22.0
+M_A = 1.05
+TRUE_HOVER = M_A * 9.81 / FULL_THRUST
+
+
+def _known_sets() -> list[str]:
+    out = ["controller.type=quad", "plant.inner_loop=identified"]
+    for ax, (bw, d) in KNOWN.items():
+        out += [f"plant.identified.{ax}.bandwidth_rad_s={bw}", f"plant.identified.{ax}.delay_s={d}"]
+    return out + [
+        f"plant.cable_length={CABLE}",
+        f"vehicle.cable_length={CABLE}",
+        f"plant.rigid_body.motor_thrust_max={FULL_THRUST / 4}",
+    ]
+
+
+def _fly(tmp: Path, name: str, config: str, preset: str, sets: list[str], scen: str) -> Path:
+    cfg = load_config(config, [x for x in sets if not x.startswith("scenario.")],
+                      vehicle_preset=preset).config  # fmt: skip
+    cfg = with_scenario(cfg, scen, [x for x in sets if x.startswith("scenario.")])
+    path = tmp / f"{name}.csv"
+    log = FlightLog(path)
+    try:
+        res = simulate(cfg, flightlog=log)
+    finally:
+        log.close()
+    assert not res.diverged, res.notes
+    return path
+
+
+@pytest.fixture(scope="module")
+def known_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _fly(
+        tmp_path_factory.mktemp("ident"), "known", "px4_mocap", "px4-sih", _known_sets(), "identify"
+    )
+
+
+# ----------------------------------------------------------------------- the model itself
+@pytest.mark.parametrize("axis", ["roll", "pitch", "yaw", "thrust"])
+def test_identified_model_step_has_the_configured_time_constant_and_delay(axis: str) -> None:
+    bw, d = 6.0, 0.037
+    cfg = IdentifiedInnerLoop(**{axis: AxisResponse(bandwidth_rad_s=bw, delay_s=d)})
+    m = IdentifiedInnerLoopModel(cfg)
+    m.reset((1.0, 0.0, 0.0, 0.0), 0.5)
+    step = 0.1
+    r, p, y = (step if axis == a else 0.0 for a in ("roll", "pitch", "yaw"))
+    m.command(AttitudeTarget(quat_from_euler(r, p, y), 0.5 + (step if axis == "thrust" else 0.0)))
+    h = 1e-4
+    i = ("roll", "pitch", "yaw", "thrust").index(axis)
+    t_move = t_63 = None
+    for k in range(int(1.0 / h)):
+        q, u, _ = m.step(h)
+        x = (*euler_from_quat(q), u - 0.5)[i]
+        if t_move is None and abs(x) > 1e-9:
+            t_move = k * h
+        if x >= (1 - math.exp(-1)) * step:
+            t_63 = (k + 1) * h
+            break
+    assert t_move == pytest.approx(d, abs=2 * h)
+    assert t_63 - d == pytest.approx(1.0 / bw, rel=0.01)
+    # the other axes did not move
+    for j in range(4):
+        if j != i:
+            assert abs((*euler_from_quat(q), u - 0.5)[j]) < 1e-12
+
+
+def test_identified_needs_the_rigid_body() -> None:
+    with pytest.raises(ConfigError, match="inner_loop: identified needs model: rigid-body"):
+        load_config(None, ["plant.model=paper", "plant.inner_loop=identified"])
+
+
+def test_identified_airframe_hovers_and_flies_the_commanded_tilt() -> None:
+    cfg = load_config("px4_mocap", ["plant.inner_loop=identified"], vehicle_preset="px4-sih").config
+    a = Airframe(cfg, disturbances=False)
+    a.reset((0.0, 0.0, -1.0))
+    hov = a.hover_throttle
+    for _ in range(100):
+        a.step(AttitudeTarget((1.0, 0.0, 0.0, 0.0), hov), 0.01)
+    assert abs(a.plant.p_Q[2] - (-1.4)) < 1e-6  # holds its height on the hover throttle
+    q5 = quat_from_euler(math.radians(5.0), 0.0, 0.0)
+    for _ in range(100):
+        a.step(AttitudeTarget(q5, hov), 0.01)
+    roll = math.degrees(euler_from_quat(a.body().q)[0])
+    assert roll == pytest.approx(5.0 * (1 - math.exp(-8.0 * 1.0)), abs=0.01)
+    assert a.plant.v_Q[1] > 0.3  # rolling right accelerates east (NED y)
+
+
+# ------------------------------------------------------------------------------ doublets
+def test_doublets_schedule_and_amplitude() -> None:
+    c = IdentifyExcitation(enabled=True, axes=["roll", "thrust"], start_s=1.0, doublet_s=0.4,
+                           gap_s=0.6, repeats=2, amplitude_deg=4.0, thrust_fraction=0.1)  # fmt: skip
+    d = Doublets(c)
+    assert d.value(0.99) == (None, 0.0)
+    assert d.value(1.1) == ("roll", 1.0)
+    assert d.value(1.3) == ("roll", -1.0)
+    assert d.value(1.5) == ("roll", 0.0)
+    assert d.value(2.1) == ("thrust", 1.0)
+    assert d.value(3.1) == ("roll", 1.0)  # second round
+    assert d.value(c.duration_s + 0.01) == (None, 0.0)
+    sp = Setpoint((1.0, 0.0, 0.0, 0.0), 0.5, 10.0, 0.0, False)
+    roll_sp = d.apply(1.1, sp)
+    assert math.degrees(euler_from_quat(roll_sp.q)[0]) == pytest.approx(4.0)
+    assert roll_sp.thrust_norm == sp.thrust_norm
+    thr = d.apply(2.3, sp)
+    assert thr.thrust_norm == pytest.approx(0.45) and thr.thrust_n == pytest.approx(9.0)
+
+
+def test_doublets_go_through_the_safety_gate() -> None:
+    """At the tilt limit, a doublet cannot push the set point beyond it."""
+    cfg = load_config("px4_mocap", vehicle_preset="px4-sih").config
+    lim = cfg.limits.tilt_max_deg
+    d = Doublets(IdentifyExcitation(enabled=True, axes=["roll"], start_s=0.0, amplitude_deg=8))
+    q = quat_from_euler(math.radians(lim - 1.0), 0.0, 0.0)
+    out = d.apply(0.1, Setpoint(q, 0.5, 10.0, lim - 1.0, False))
+    assert math.degrees(tilt_of(body_z_of(out.q))) == pytest.approx(lim + 7.0, abs=1e-6)
+    safe = Supervisor(cfg).gate(out)
+    assert safe is not None and safe.modified
+    assert math.degrees(tilt_of(body_z_of(safe.q))) == pytest.approx(lim, abs=1e-6)
+
+
+# ----------------------------------------------------------------- identify, known vehicle
+def test_identify_recovers_the_known_parameters(known_log: Path) -> None:
+    res = identify_flight(read_flightlog(known_log), 1.0, 0.05)
+    for ax in ("roll", "pitch", "yaw"):
+        bw, d = KNOWN[ax]
+        got_bw, got_d = res.inner[ax]
+        assert got_bw == pytest.approx(bw, rel=0.10), ax
+        assert got_d == pytest.approx(d, rel=0.10), ax
+        assert res.attitude[ax].r2 > 0.99
+    # Thrust from mocap accelerations (0.5 mm noise, 8 % doublets): bandwidth within 10 %,
+    # delay within 5 ms.
+    bw_t, d_t = res.inner["thrust"]
+    assert bw_t == pytest.approx(KNOWN["thrust"][0], rel=0.10)
+    assert abs(d_t - KNOWN["thrust"][1]) < 0.005
+    assert res.hover_throttle == pytest.approx(TRUE_HOVER, rel=0.01)
+    assert res.thrust_slope_ratio == pytest.approx(1.0, abs=0.05)  # linear: no curvature
+    assert res.cable_length_m == pytest.approx(CABLE, rel=0.01)
+    assert res.cable_spread_m < 0.01
+    # No delay in this loop: the mocap tilt and the telemetry agree to the lag's resolution.
+    assert res.mocap_latency_s == 0.0 and res.attitude_delay_s == 0.0
+    assert all(abs(f.lag_s) < 0.003 for f in res.mocap.values())
+
+
+def test_identify_cli_writes_a_vehicle_file_that_sim_flies(known_log: Path, tmp_path: Path) -> None:
+    out = tmp_path / "vehicle.yaml"
+    r = subprocess.run(
+        [sys.executable, "-m", "companion.cli", "identify", str(known_log), "--config",
+         "px4_mocap", "--vehicle-preset", "px4-sih", "--out", str(out), "--json"],
+        capture_output=True, text=True, env=ENV, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    printed = json.loads(r.stdout)
+    doc = yaml.safe_load(out.read_text())
+    assert printed["plant"] == doc["plant"]
+    assert doc["plant"]["model"] == "rigid-body" and doc["plant"]["inner_loop"] == "identified"
+    assert doc["plant"]["identified"]["roll"]["bandwidth_rad_s"] == pytest.approx(7.0, rel=0.1)
+    assert doc["plant"]["identified"]["pitch"]["delay_s"] == pytest.approx(0.02, rel=0.1)
+    assert doc["vehicle"]["cable_length"] == pytest.approx(CABLE, rel=0.01)
+    assert doc["thrust_model"]["hover_throttle"] == pytest.approx(TRUE_HOVER, rel=0.01)
+    assert doc["plant"]["rigid_body"]["motor_thrust_max"] == pytest.approx(
+        FULL_THRUST / 4, rel=0.01
+    )
+    assert doc["identify"]["fits"]["telemetry roll"]["r2"] > 0.99
+    # The file loads as a layer and the simulator flies it.
+    r = subprocess.run(
+        [sys.executable, "-m", "companion.cli", "sim", "--config", "px4_mocap", "--vehicle",
+         str(out), "--scenario", "hover", "--duration", "8", "--json"],
+        capture_output=True, text=True, env=ENV, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    m = json.loads(r.stdout)
+    assert not m["diverged"] and m["rmse_steady_m"] < 0.1
+
+
+def _identify_cli(log: Path, tmp: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "companion.cli", "identify", str(log), "--out",
+         str(tmp / "v.yaml")],
+        capture_output=True, text=True, env=ENV, timeout=120,
+    )  # fmt: skip
+
+
+def test_identify_refuses_a_log_without_the_columns(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,phase,p_L_x\n0.0,ENGAGED,0\n0.01,ENGAGED,0\n")
+    r = _identify_cli(bad, tmp_path)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "no column sp_qw" in lines[0]
+    assert not (tmp_path / "v.yaml").exists()
+
+
+def test_identify_refuses_a_flight_without_excitation(tmp_path: Path) -> None:
+    """A calm hold (no doublets, no noise or disturbance to move the set point) does not excite
+    the inner loop enough to fit it. (With 0.5 mm mocap noise the quad baseline's set point
+    chatters by 1.3 deg rms, which is excitation enough.)"""
+    sets = ["controller.type=quad", "scenario.identify.enabled=false", "scenario.duration=10",
+            "sim.mocap_noise_m=0", "scenario.disturbances=false"]  # fmt: skip
+    log = _fly(tmp_path, "hold", "px4_mocap", "px4-sih", sets, "identify")
+    with pytest.raises(IdentifyError, match="too little excitation on roll"):
+        identify_flight(read_flightlog(log), 1.0, 0.05)
+    r = _identify_cli(log, tmp_path)
+    assert r.returncode == 2 and "too little excitation on roll" in r.stderr
+    assert r.stderr.count("\n") == 1
+
+
+def test_identify_refuses_a_log_with_no_hover() -> None:
+    class _Data:  # a flight-log-shaped object: a fast straight pass, excited, never at rest
+        def __init__(self) -> None:
+            n = 1500
+            t = np.arange(n) * 0.01
+            roll = np.radians(3.0) * np.sign(np.sin(3.0 * t))
+            self.num = {"t": t, "sp_thrust": np.full(n, 0.5)}
+            for name, r in (("sp_q", roll), ("att_q", roll)):
+                q = np.array([quat_from_euler(x, x, 0.0) for x in r])
+                for j, a in enumerate("wxyz"):
+                    self.num[f"{name}{a}"] = q[:, j]
+            for b, off in (("Q", 0.0), ("L", 0.4)):
+                for a in "xyz":
+                    self.num[f"p_{b}_{a}"] = (2.0 * t if a == "x" else 0.0 * t) + (
+                        off if a == "z" else 0
+                    )
+            self.text = {}
+            self.t = t
+
+        def col(self, c: str) -> np.ndarray:
+            return self.num[c]
+
+        def vec(self, c: str) -> np.ndarray:
+            return np.column_stack(
+                [self.num.get(f"{c}_{a}", np.full(self.t.size, np.nan)) for a in "xyz"]
+            )
+
+    with pytest.raises(IdentifyError, match="no hover segment"):
+        identify_flight(_Data(), 1.0, 0.05)
+
+
+# ---------------------------------------------------- the firmware models' equivalent loop
+@pytest.mark.parametrize(
+    ("config", "preset", "inner"),
+    [("px4_mocap", "px4-sih", "px4"), ("ardupilot_mocap", "ardupilot-quad", "ardupilot")],
+)
+def test_identify_gives_the_firmware_models_equivalent_loop(
+    tmp_path: Path, config: str, preset: str, inner: str
+) -> None:
+    """The PX4 and ArduPilot inner-loop models are not first order + delay; identify reports
+    the equivalent one (roll/pitch R^2 >= 0.99) and the hover throttle the vehicle really has."""
+    log = _fly(tmp_path, inner, config, preset,
+               ["controller.type=quad", f"plant.inner_loop={inner}"], "identify")  # fmt: skip
+    cfg = load_config(config, vehicle_preset=preset).config
+    res = identify_flight(read_flightlog(log), cfg.vehicle.quad_mass, cfg.vehicle.load_mass)
+    for ax in ("roll", "pitch"):
+        assert res.attitude[ax].r2 >= 0.99
+        assert 3.0 < res.inner[ax][0] < 15.0
+        assert 0.0 < res.inner[ax][1] < 0.15
+    # roll and pitch of a symmetric X frame agree
+    assert res.inner["roll"][0] == pytest.approx(res.inner["pitch"][0], rel=0.05)
+    a = Airframe(load_config(config, [f"plant.inner_loop={inner}"], vehicle_preset=preset).config)
+    assert res.hover_throttle == pytest.approx(a.hover_throttle, rel=0.01)
