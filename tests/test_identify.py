@@ -185,6 +185,25 @@ def test_identify_recovers_the_known_parameters(known_log: Path) -> None:
     assert all(abs(f.lag_s) < 0.003 for f in res.mocap.values())
 
 
+def test_identify_finds_a_mocap_latency(known_log: Path) -> None:
+    """The known flight's mocap columns made 20 ms late (what a mocap latency does to the log;
+    the closed loop flew without it): identify gives 20 ms to mocap, +-3 ms (the lag fit's
+    accuracy at 0.5 mm of mocap noise), and leaves the inner loop as it was."""
+    data = read_flightlog(known_log)
+    t = data.t
+    for b in ("p_Q", "p_L"):
+        for a in "xyz":
+            c = f"{b}_{a}"
+            data.num[c] = np.interp(t - 0.020, t, data.num[c])
+    res = identify_flight(data, 1.0, 0.05)
+    assert res.mocap_latency_s == pytest.approx(0.020, abs=0.003)
+    assert res.attitude_delay_s == 0.0
+    for ax in ("roll", "pitch"):
+        assert res.inner[ax][1] == pytest.approx(KNOWN[ax][1], rel=0.10)
+    # the thrust is seen through mocap: its delay net of the latency
+    assert abs(res.inner["thrust"][1] - KNOWN["thrust"][1]) < 0.005
+
+
 def test_identify_cli_writes_a_vehicle_file_that_sim_flies(known_log: Path, tmp_path: Path) -> None:
     out = tmp_path / "vehicle.yaml"
     r = subprocess.run(

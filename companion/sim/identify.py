@@ -53,6 +53,8 @@ MIN_R2_DELAY_SPLIT = 0.95
 MAX_DELAY_SPLIT_SPREAD_S = 0.005
 # The mocap lag's accuracy at 0.5 mm mocap noise and 4 deg doublets (+-2 ms measured).
 LAG_RESOLUTION_S = 0.003
+MIN_DRAG_DEG_PER_MS = 2.5  # deg of tilt per m/s: a 1 kg vehicle with 0.4 N/(m/s) of drag
+RP = ("roll", "pitch")
 MIN_R2_WRITE = 0.9  # a fit below this is reported, not written
 MAX_BANDWIDTH = 200.0  # plant.identified's bound
 MOCAP_LOWPASS_HZ = 2.5
@@ -99,12 +101,15 @@ class LagFit:
     residual_rms: float
     samples: int
     unit: str
+    extra_coef: float = 0.0  # the nuisance regressor's coefficient (x scale), 0 without one
+    drag: bool = False  # fitted with the body drag's velocity
 
     def line(self) -> str:
+        drag = f", drag {self.extra_coef:+.2f} {self.unit}/(m/s) fitted" if self.drag else ""
         return (
             f"{self.axis:6s} (mocap tilt vs telemetry): lag {1e3 * self.lag_s:+5.1f} ms, gain "
-            f"{self.gain:.3f}; R^2 {self.r2:.4f}, residual {self.residual_rms:.3g} {self.unit} "
-            f"rms, {self.samples} samples"
+            f"{self.gain:.3f}{drag}; R^2 {self.r2:.4f}, residual {self.residual_rms:.3g} "
+            f"{self.unit} rms, {self.samples} samples"
         )
 
 
@@ -130,6 +135,7 @@ def fit_lag(
     taus = np.arange(-max_lag, max_lag + 1e-12, 0.0005)
     ssr = np.empty(taus.size)
     gains = np.empty(taus.size)
+    coefs = np.zeros(taus.size)
     for j, tau in enumerate(taus):
         xs = np.interp(t[k0:k1] - tau, t, x)
         xs = xs - xs.mean()
@@ -137,6 +143,8 @@ def fit_lag(
         coef, *_ = np.linalg.lstsq(A, yy, rcond=None)
         r = yy - A @ coef
         ssr[j], gains[j] = float(r @ r), float(coef[0])
+        if e is not None:
+            coefs[j] = float(coef[1])
     i = int(np.argmin(ssr))
     lag = float(taus[i])
     if 0 < i < taus.size - 1:  # parabola through the three best
@@ -153,6 +161,8 @@ def fit_lag(
         math.sqrt(ssr[i] / n) * scale,
         n,
         unit,
+        coefs[i] * scale,
+        e is not None,
     )
 
 
@@ -522,11 +532,15 @@ def identify_flight(
         _highpass(cy * vQ[:, 0] + sy * vQ[:, 1], h, hp),
         _highpass(-sy * vQ[:, 0] + cy * vQ[:, 1], h, hp),
     )
-    mocap: dict[str, LagFit] = {}
-    drag_lags: list[float] = []
-    for i, ax in enumerate(("roll", "pitch")):
-        mocap[ax] = fit_lag(att_f[:, i], tilt[:, i], h, ax, scale=deg)
-        drag_lags.append(fit_lag(att_f[:, i], tilt[:, i], h, ax, v_h[1 - i], scale=deg).lag_s)
+    plain = {ax: fit_lag(att_f[:, i], tilt[:, i], h, ax, scale=deg) for i, ax in enumerate(RP)}
+    dragf = {
+        ax: fit_lag(att_f[:, i], tilt[:, i], h, ax, v_h[1 - i], scale=deg)
+        for i, ax in enumerate(RP)
+    }
+    # The drag's coefficient is noise-biased by ~1 deg/(m/s) (the velocity and the tilt come
+    # from the same positions): the drag fit is used only when the drag is clearly there.
+    drag_coef = float(np.mean([abs(f.extra_coef) for f in dragf.values()]))
+    mocap: dict[str, LagFit] = dragf if drag_coef > MIN_DRAG_DEG_PER_MS else plain
 
     # 3. Thrust: throttle -> the thrust along the body axis (mocap accelerations).
     cos_t = np.cos(s.att_euler[:, 0]) * np.cos(s.att_euler[:, 1])
@@ -584,21 +598,18 @@ def identify_flight(
         f"mocap lags the attitude telemetry by {1e3 * lag:+.1f} ms (roll {1e3 * lags[0]:+.1f}, "
         f"pitch {1e3 * lags[1]:+.1f}; R^2 >= {r2_min:.3f})"
     )
-    drag_shift = max(abs(a - b) for a, b in zip(lags, drag_lags))
-    seen += f", {1e3 * drag_shift:.1f} ms apart with the body drag fitted"
-    clear = (
-        r2_min >= MIN_R2_DELAY_SPLIT
-        and abs(lags[0] - lags[1]) <= MAX_DELAY_SPLIT_SPREAD_S
-        and drag_shift <= MAX_DELAY_SPLIT_SPREAD_S
+    seen += f"; body drag {drag_coef:.1f} deg/(m/s): " + (
+        "fitted alongside" if mocap is dragf else "too small to fit"
     )
+    clear = r2_min >= MIN_R2_DELAY_SPLIT and abs(lags[0] - lags[1]) <= MAX_DELAY_SPLIT_SPREAD_S
     if clear and abs(lag) < LAG_RESOLUTION_S:
         lag = 0.0
         seen += f": within the {1e3 * LAG_RESOLUTION_S:.0f} ms resolution, taken as 0"
     elif not clear:
         lag = 0.0
         seen += (
-            f": too uncertain (need R^2 >= {MIN_R2_DELAY_SPLIT}, and roll, pitch and the fit "
-            f"with the drag within {1e3 * MAX_DELAY_SPLIT_SPREAD_S:.0f} ms), taken as 0"
+            f": too uncertain (need R^2 >= {MIN_R2_DELAY_SPLIT} and roll, pitch within "
+            f"{1e3 * MAX_DELAY_SPLIT_SPREAD_S:.0f} ms), taken as 0"
         )
         notes.append("delays: " + seen)
     inner: dict[str, tuple[float, float]] = {}
