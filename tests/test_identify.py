@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -202,6 +203,79 @@ def test_identify_finds_a_mocap_latency(known_log: Path) -> None:
         assert res.inner[ax][1] == pytest.approx(KNOWN[ax][1], rel=0.10)
     # the thrust is seen through mocap: its delay net of the latency
     assert abs(res.inner["thrust"][1] - KNOWN["thrust"][1]) < 0.005
+
+
+DF_HEAD = b"\xa3\x95"
+
+
+def _df_fmt(type_id: int, name: str, fmt: str, cols: str, length: int) -> bytes:
+    return (
+        DF_HEAD
+        + bytes([128])
+        + struct.pack("<BB4s16s64s", type_id, length, name.encode(), fmt.encode(), cols.encode())
+    )
+
+
+def _write_dataflash(path: Path, t: np.ndarray, sp_deg: np.ndarray, att_deg: np.ndarray) -> None:
+    """An ArduPilot DataFlash log (FMT + ATT, centi-degrees, yaw 0..360) of the autopilot's own
+    set point and attitude estimate at boot-clock times ``t`` (s)."""
+    out = bytearray(_df_fmt(128, "FMT", "BBnNZ", "Type,Length,Name,Format,Columns", 89))
+    cols = "TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw,ErrRP,ErrYaw"
+    out += _df_fmt(35, "ATT", "QccccCCCC", cols, 3 + struct.calcsize("<QhhhhHHHH"))
+    for k in range(t.size):
+        s, a = sp_deg[k], att_deg[k]
+        rp = [int(round(100 * float(x))) for x in (s[0], a[0], s[1], a[1])]
+        yaw = [int(round(100 * (float(x) % 360.0))) % 36000 for x in (s[2], a[2])]
+        out += (
+            DF_HEAD
+            + bytes([35])
+            + struct.pack("<QhhhhHHHH", int(round(t[k] * 1e6)), *rp, *yaw, 0, 0)
+        )
+    path.write_bytes(bytes(out))
+
+
+def test_identify_with_the_autopilot_log_splits_the_telemetry_delay(
+    known_log: Path, tmp_path: Path
+) -> None:
+    """The known flight with its reported attitude made 10 ms late (a telemetry delay), and the
+    autopilot's own DataFlash log of set point and attitude on its boot clock: the inner loop
+    comes from the autopilot's log, the 10 ms goes to the telemetry, none to mocap."""
+    from companion.runtime.aplog import euler_deg
+
+    data = read_flightlog(known_log)
+    t = data.t
+    sp = np.column_stack([data.col(f"sp_q{a}") for a in "wxyz"])
+    att = np.column_stack([data.col(f"att_q{a}") for a in "wxyz"])
+    _write_dataflash(tmp_path / "ap.bin", t, euler_deg(sp), euler_deg(att))
+    late = tmp_path / "late.csv"
+    lines = known_log.read_text().splitlines()
+    header = lines[0].split(",")
+    idx = [header.index(f"att_q{a}") for a in "wxyz"]
+    shifted = np.column_stack([np.interp(t - 0.010, t, att[:, j]) for j in range(4)])
+    rows = [lines[0]]
+    for k, line in enumerate(lines[1:]):
+        cells = line.split(",")
+        for j, i in enumerate(idx):
+            cells[i] = f"{shifted[k, j]:.9g}"
+        rows.append(",".join(cells))
+    late.write_text("\n".join(rows) + "\n")
+    out = tmp_path / "vehicle.yaml"
+    r = subprocess.run(
+        [sys.executable, "-m", "companion.cli", "identify", str(late), "--autopilot-log",
+         str(tmp_path / "ap.bin"), "--config", "px4_mocap", "--vehicle-preset", "px4-sih",
+         "--out", str(out)],
+        capture_output=True, text=True, env=ENV, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    doc = yaml.safe_load(out.read_text())
+    ident, delays = doc["plant"]["identified"], doc["plant"]["delays"]
+    for ax in ("roll", "pitch"):
+        bw, d = KNOWN[ax]
+        assert ident[ax]["bandwidth_rad_s"] == pytest.approx(bw, rel=0.10)
+        assert ident[ax]["delay_s"] == pytest.approx(d, rel=0.10)
+    assert delays["attitude_delay_s"] == pytest.approx(0.010, rel=0.10)
+    assert delays["mocap_latency_s"] < 0.003
+    assert doc["identify"]["autopilot_log"].endswith("ap.bin")
 
 
 def test_identify_cli_writes_a_vehicle_file_that_sim_flies(known_log: Path, tmp_path: Path) -> None:
