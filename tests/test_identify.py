@@ -372,6 +372,23 @@ def test_identify_refuses_a_log_with_no_hover() -> None:
         identify_flight(_Data(), 1.0, 0.05)
 
 
+def test_identify_sees_a_curved_thrust(tmp_path: Path) -> None:
+    """PX4 with a rotor curve T = 20 N (0.5 u + 0.5 u^2) and no THR_MDL_FAC: hover at 0.631,
+    and the doublets' slope 1.39 x the line through zero (e = 0.5)."""
+    from companion.sim.identify import thrust_expo_of
+
+    sets = ["controller.type=quad", "plant.inner_loop=px4", "plant.rigid_body.thrust_expo=0.5"]
+    log = _fly(tmp_path, "expo", "px4_mocap", "px4-sih", sets, "identify")
+    res = identify_flight(read_flightlog(log), 1.0, 0.05)
+    u = (-1.0 + math.sqrt(1.0 + 4.0 * 10.3005 / 10.0)) / 2.0
+    assert res.hover_throttle == pytest.approx(u, rel=0.01)
+    assert res.thrust_slope_ratio == pytest.approx((0.5 + u) / (0.5 + 0.5 * u), rel=0.05)
+    assert thrust_expo_of(res.thrust_slope_ratio, res.hover_throttle) == pytest.approx(
+        0.5, abs=0.05
+    )
+    assert any("not linear in the throttle" in n for n in res.notes)
+
+
 # ---------------------------------------------------- the firmware models' equivalent loop
 @pytest.mark.parametrize(
     ("config", "preset", "inner"),

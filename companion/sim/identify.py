@@ -584,10 +584,11 @@ def identify_flight(
     if thrust_fit is not None:
         slope_ratio = thrust_fit.gain * hover_throttle / (m_A * gravity)
         if abs(slope_ratio - 1.0) > 0.1:
+            e = thrust_expo_of(slope_ratio, hover_throttle)
             notes.append(
                 f"thrust: the slope at hover is {slope_ratio:.2f} x the line through zero: the "
-                "thrust curve is not linear in the throttle (the vehicle file keeps the linear "
-                "model through the hover point)"
+                "thrust curve is not linear in the throttle (as T = T_max ((1 - e) u + e u^2): "
+                f"e = {e:.2f}); the vehicle file keeps the linear model through the hover point"
             )
 
     # 4. Delays: mocap minus telemetry (roll and pitch agree if the model holds).
@@ -679,6 +680,13 @@ def identify_flight(
         cable_samples=int(L.size),
         notes=notes,
     )
+
+
+def thrust_expo_of(slope_ratio: float, hover_throttle: float) -> float:
+    """The curvature ``e`` of ``T = T_max ((1 - e) u + e u^2)`` whose slope at the hover throttle
+    ``u`` is ``slope_ratio`` times ``T / u`` there: r (1 - e + e u) = 1 - e + 2 e u."""
+    r, u = slope_ratio, hover_throttle
+    return (r - 1.0) / (r - 1.0 + u * (2.0 - r))
 
 
 def _autopilot_inner(autopilot, h: float) -> tuple[dict[str, tuple[float, float]], str]:  # noqa: ANN001
