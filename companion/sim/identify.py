@@ -44,6 +44,7 @@ import numpy as np
 G_DEFAULT = 9.81
 MAX_DELAY_S = 0.25
 MAX_LAG_S = 0.1
+GRID = 13  # points per parameter of each output-error grid (refined 4x per round)
 MIN_EXCITATION_DEG = 0.5  # std of the set point's angle over the window
 MIN_EXCITATION_THRUST = 0.005  # std of the normalised thrust
 MIN_HOVER_S = 2.0
@@ -257,16 +258,17 @@ def _simulate(u: np.ndarray, h: float, w: np.ndarray, d: np.ndarray) -> np.ndarr
     a1f = a ** (1.0 - f)
     b1 = a1f - a
     b2 = 1.0 - a1f
-    idx = np.arange(N)[None, :] - n[:, None]
+    # Time-major (N, C): each step of the recursion reads and writes one contiguous row.
+    idx = np.arange(N)[:, None] - n[None, :]
     u0 = np.where(idx >= 0, u[np.clip(idx, 0, N - 1)], 0.0)
-    u1 = np.where(idx - 1 >= 0, u[np.clip(idx - 1, 0, N - 1)], 0.0)
-    v = b1[:, None] * u1 + b2[:, None] * u0
+    u1 = np.where(idx >= 1, u[np.clip(idx - 1, 0, N - 1)], 0.0)
+    v = u1 * b1[None, :] + u0 * b2[None, :]
     x = np.zeros(w.size)
-    out = np.empty((w.size, N))
+    out = np.empty((N, w.size))
     for k in range(N):
-        out[:, k] = x
-        x = a * x + v[:, k]
-    return out
+        out[k] = x
+        x = a * x + v[k]
+    return out.T
 
 
 def fit_first_order_delay(
@@ -301,13 +303,13 @@ def fit_first_order_delay(
         d0 = 0.5 * max_delay
     sst = float(np.sum((y - y.mean()) ** 2))
     span_w, span_d = 0.5, 4.0 * h
-    nw = 25
+    nw = GRID
     if bandwidth is not None:
         span_w, span_d, nw = 0.0, 0.5 * max_delay, 1
     best = None
     for _ in range(8):
         ws = w0 * np.exp(np.linspace(-span_w, span_w, nw))
-        ds = np.clip(d0 + np.linspace(-span_d, span_d, 25), 0.0, max_delay)
+        ds = np.clip(d0 + np.linspace(-span_d, span_d, GRID), 0.0, max_delay)
         W, D = np.meshgrid(ws, ds, indexing="ij")
         X = _simulate(u, h, W.ravel(), D.ravel())[:, k0:]
         Xc = X - X.mean(axis=1, keepdims=True)
