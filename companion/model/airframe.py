@@ -19,11 +19,12 @@ import math
 
 from companion.config import Config
 from companion.geometry import attitude_from_b3, body_z_of
-from companion.types import Vec3
+from companion.types import Quat, Vec3
 
 from .inner_loop.base import AttitudeTarget, BodyState, InnerLoop
 from .plant import SlungLoadPlant
 from .rigid_body import RigidBodyPlant
+from .sensing import ImuSensing, noise_active
 
 INNER_LOOPS = ("paper", "px4", "ardupilot")
 PLANTS = ("paper", "rigid-body")
@@ -89,6 +90,13 @@ class Airframe:
             self.full_thrust = self.weight / hover_throttle
         self.angle_boost = self.inner_name == "ardupilot" and pc.ardupilot.ATC_ANGLE_BOOST == 1
         self.yaw = 0.0
+        # plant.delays' IMU noise (companion/model/sensing.py): what the inner loop and the
+        # telemetry measure. None = the ideal sensors (earlier results, bit for bit).
+        self.sensing: ImuSensing | None = (
+            ImuSensing(pc.delays, seed, filter_gyro=self.inner_name != "px4")
+            if noise_active(pc.delays)
+            else None
+        )
 
     @property
     def hover_throttle(self) -> float:
@@ -104,10 +112,18 @@ class Airframe:
         p = self.plant
         return BodyState(p.attitude(self.yaw), p.rates if self.rigid else (0.0, 0.0, 0.0))  # type: ignore[attr-defined]
 
+    def attitude_estimate(self, yaw: float = 0.0) -> Quat:
+        """The autopilot's attitude estimate now (what its telemetry reports)."""
+        q = self.plant.attitude(yaw)
+        return self.sensing.estimate(q) if self.sensing is not None else q
+
     def step(self, target: AttitudeTarget, dt: float) -> None:
         """Fly ``target`` for ``dt`` s."""
         p = self.plant
+        sensing = self.sensing
         if self.inner is None:
+            if sensing is not None:
+                sensing.advance(dt)
             d = body_z_of(target.q)
             T = target.thrust * self.full_thrust
             if self.rigid:
@@ -119,8 +135,11 @@ class Airframe:
         h = dt / n
         inner = self.inner
         for _ in range(n):
-            motors = inner.update(target, BodyState(p.att, p.rates), h)  # type: ignore[attr-defined]
-            p.step(motors, h)
+            if sensing is None:
+                body = BodyState(p.att, p.rates)  # type: ignore[attr-defined]
+            else:
+                body = BodyState(*sensing.body(p.att, p.rates, h))  # type: ignore[attr-defined]
+            p.step(inner.update(target, body, h), h)
 
     def step_force(self, thrust_dir: Vec3, thrust_n: float, dt: float, yaw: float = 0.0) -> None:
         """Fly a thrust force (unit direction, newtons) through the same inner loop."""

@@ -1,6 +1,7 @@
 """Metrics of a run (issue "Core", item 6): RMSE over the full run and over the steady window,
 settling time (first time after which the error stays below 0.1 m), peak thrust over the run and
-after 0.5 s, max tilt, min cable tension, disturbance-estimate errors against the simulator's truth.
+after 0.5 s, max tilt, min cable tension, disturbance-estimate errors against the simulator's truth,
+and the set-point chatter (rms of the sent roll / pitch above 2 Hz, companion/sim/chatter.py).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from .chatter import setpoint_chatter
 from .offline import SimResult
 
 
@@ -50,6 +52,7 @@ def compute_metrics(
     dF_err, dM_err = dF_err[np.isfinite(dF_err)], dM_err[np.isfinite(dM_err)]
     rms_F, rms_M = _rms(dF_true[np.isfinite(dF_true)]), _rms(dM_true[np.isfinite(dM_true)])
     st = settling_time(t, e)
+    ch = setpoint_chatter(t, r.q_sp, after=steady_after) if r.q_sp.size else {}
     return {
         "controller": res.controller,
         "scenario": res.scenario,
@@ -67,6 +70,10 @@ def compute_metrics(
         "do_error_force_rel": _rms(dF_err) / rms_F if rms_F > 0 else math.nan,
         "do_error_moment_rel": _rms(dM_err) / rms_M if rms_M > 0 else math.nan,
         "saturated_fraction": float(np.mean(r.saturated)) if r.saturated.size else 0.0,
+        # rms of the sent roll / pitch above 2 Hz over the steady window (companion/sim/chatter.py)
+        "chatter_roll_deg": ch.get("roll_deg", math.nan),
+        "chatter_pitch_deg": ch.get("pitch_deg", math.nan),
+        "chatter_deg": ch.get("max_deg", math.nan),
         "diverged": res.diverged,
         "duration_s": float(t[-1] + (t[1] - t[0])) if t.size > 1 else 0.0,
         "wall_time_s": res.wall_time_s,

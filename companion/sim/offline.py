@@ -9,6 +9,17 @@ disturbances as the observers see them:
     dist_M* = omega_dot + q x F / (m_Q0 l0)
 
 (nominal masses and length; with the paper's model this equals (12)-(13) plus the mass error).
+
+The loop's delays and the autopilot's sensing noise (``plant.delays``, companion/model/sensing.py):
+with any delay or a sampling rate of its own, the plant is stepped at the truth rate within each
+control period and every path is a :class:`DelayLine`: the mocap positions (or, with
+``sim.measurement: truth``, the whole state) reach the controller ``mocap_latency_s`` after
+capture at ``mocap_rate_hz``; the attitude the controller uses (thrust direction, projection,
+lead) is the autopilot's estimate as its telemetry reports it (``attitude_delay_s``,
+``attitude_rate_hz``, estimate noise); the set point reaches the airframe ``setpoint_delay_s``
+after it is sent. The inner loop flies on the noisy estimate and gyro (companion.model.airframe).
+The record then holds the true load position and velocity (what the metrics score). With all
+delays zero the earlier code path runs unchanged (the paper's tables, bit for bit).
 """
 
 from __future__ import annotations
@@ -26,9 +37,17 @@ from companion.control.setpoint import SetpointConverter
 from companion.model.airframe import Airframe
 from companion.model.inner_loop.base import AttitudeTarget
 from companion.model.plant import SlungLoadPlant
+from companion.model.sensing import (
+    DelayLine,
+    ImuSensing,
+    delays_active,
+    mocap_active,
+    noise_active,
+    telemetry_active,
+)
 from companion.reference import engaged, make_reference
 from companion.runtime.estimation import Estimator, thrust_dir_of
-from companion.types import SlungState
+from companion.types import SlungState, Vec3
 
 
 @dataclass
@@ -52,6 +71,8 @@ class SimRecord:
     q: np.ndarray
     q_d: np.ndarray
     saturated: np.ndarray
+    # The attitude set point sent (after the lead; the controller's own on the paper plant).
+    q_sp: np.ndarray
 
 
 @dataclass
@@ -108,6 +129,50 @@ def _mocap_state(
         thrust_dir_of(att),
     )
     if e.state is None:
+        raise FloatingPointError(f"t={t:.2f}s: no estimate from the mocap positions")
+    return e.state
+
+
+def _noisy(p: Vec3, sigma: float, rng: random.Random) -> Vec3:
+    if sigma <= 0.0:
+        return p
+    g = rng.gauss
+    return (p[0] + sigma * g(0, 1), p[1] + sigma * g(0, 1), p[2] + sigma * g(0, 1))
+
+
+def _delayed_mocap_state(
+    est: Estimator,
+    line: DelayLine[tuple[Vec3, Vec3]],
+    t: float,
+    k: int,
+    sigma: float,
+    rng: random.Random,
+    att: tuple[float, float, float, float],
+) -> SlungState:
+    """``_mocap_state`` through the mocap delay line: every frame that has arrived by ``t`` (sent
+    at its capture time, received ``latency`` later) goes to the estimator once, in order; between
+    arrivals the last estimate holds. Warmed on the initial positions before the first frame."""
+    lat = line.latency
+    if k == 0:
+        first = line.oldest()
+        if first is None:
+            raise FloatingPointError("no mocap frame captured at t=0")
+        for i in range(-5, 0):
+            ti = t + 0.01 * i
+            est.update(_Frame(i, ti, ti + lat, _Pose(True, first[0]), _Pose(True, first[1])))
+    td = thrust_dir_of(att)
+    for tc, (pq, pl) in line.arrivals(t):
+        seq = int(round(tc * 1e6))
+        frame = _Frame(
+            seq,
+            tc,
+            tc + lat,
+            _Pose(True, _noisy(pq, sigma, rng)),
+            _Pose(True, _noisy(pl, sigma, rng)),
+        )
+        est.update(frame, td)
+    e = est.last
+    if e is None or e.state is None:
         raise FloatingPointError(f"t={t:.2f}s: no estimate from the mocap positions")
     return e.state
 
@@ -174,11 +239,67 @@ def simulate(
     estimator = Estimator(cfg) if mocap else None
     sig_m = cfg.sim.mocap_noise_m
     att_meas = plant.attitude() if mocap else (1.0, 0.0, 0.0, 0.0)
+
+    # plant.delays (module docstring): the delay lines and the autopilot's IMU noise.
+    dl = plant_cfg.delays
+    chunked = delays_active(dl)
+    imu = airframe.sensing if airframe is not None else None
+    if airframe is None and noise_active(dl):
+        imu = ImuSensing(dl, cfg.sim.seed if seed is None else seed)
+    # The controller's attitude is the autopilot's telemetry (delayed and/or noisy).
+    tel_on = telemetry_active(dl) or dl.attitude_noise_deg > 0.0
+    mocap_line: DelayLine | None = (
+        DelayLine(dl.mocap_latency_s, dl.mocap_rate_hz) if mocap_active(dl) else None
+    )
+    tel_line: DelayLine | None = (
+        DelayLine(dl.attitude_delay_s, dl.attitude_rate_hz) if telemetry_active(dl) else None
+    )
+    sp_line: DelayLine | None = DelayLine(dl.setpoint_delay_s) if dl.setpoint_delay_s > 0 else None
+    n_sub = max(1, int(round(h * cfg.sim.truth_rate))) if chunked else 1
+    h_sub = h / n_sub
+    first_cmd: object = None
+
+    def att_estimate() -> tuple[float, float, float, float]:
+        qa = plant.attitude()
+        return imu.estimate(qa) if imu is not None else qa
+
+    def capture(tc: float, cycle: bool) -> None:
+        """Offer the sources at ``tc`` (lines without a rate of their own: once per cycle)."""
+        if mocap_line is not None and (cycle or mocap_line.period is not None):
+            if mocap_line.due(tc):
+                if mocap:
+                    mocap_line.offer(tc, (plant.p_Q, plant.p_L))
+                else:
+                    p_ = plant
+                    mocap_line.offer(tc, (p_.p_L, p_.v_L, p_.q, p_.omega, p_.p_Q, p_.v_Q))
+        if tel_line is not None and (cycle or tel_line.period is not None) and tel_line.due(tc):
+            tel_line.offer(tc, att_estimate())
+
+    def apply(command: object, dt: float) -> None:
+        if airframe is not None:
+            airframe.step(command, dt)  # type: ignore[arg-type]
+        else:
+            c_dir, c_T = command  # type: ignore[misc]
+            plant.step(c_dir, c_T, dt)
+            if imu is not None:
+                imu.advance(dt)
+
+    capture(0.0, True)
     for k in range(n_steps):
         t = k * h
+        if tel_line is not None:
+            att_meas = tel_line.get(t) or tel_line.oldest()
+        elif tel_on:
+            att_meas = att_estimate()
+        pq_d = vq_d = None
         if estimator is not None:
-            st_m = _mocap_state(estimator, plant, t, k, sig_m, rng, att_meas)
+            if mocap_line is not None:
+                st_m = _delayed_mocap_state(estimator, mocap_line, t, k, sig_m, rng, att_meas)
+            else:
+                st_m = _mocap_state(estimator, plant, t, k, sig_m, rng, att_meas)
             p_L, v_L, q, w = st_m.p_L, st_m.v_L, st_m.q, st_m.omega
+        elif mocap_line is not None:
+            p_L, v_L, q, w, pq_d, vq_d = mocap_line.get(t) or mocap_line.oldest()
         else:
             p_L, v_L = plant.p_L, plant.v_L
             q, w = plant.q, plant.omega
@@ -189,11 +310,16 @@ def simulate(
         else:
             p_m, v_m = p_L, v_L
         # The quadrotor's measured state shares the load's measurement error (p_Q = p_L - l q).
-        pq, vq = (st_m.p_Q, st_m.v_Q) if estimator is not None else (plant.p_Q, plant.v_Q)
+        if estimator is not None:
+            pq, vq = st_m.p_Q, st_m.v_Q
+        elif pq_d is not None:
+            pq, vq = pq_d, vq_d
+        else:
+            pq, vq = plant.p_Q, plant.v_Q
         if p_m is not p_L:
             pq = tuple(pq[i] + p_m[i] - p_L[i] for i in range(3))
             vq = tuple(vq[i] + v_m[i] - v_L[i] for i in range(3))
-        td = thrust_dir_of(att_meas) if estimator is not None else plant.thrust_dir
+        td = thrust_dir_of(att_meas) if estimator is not None or tel_on else plant.thrust_dir
         state = SlungState(t, p_m, v_m, q, w, pq, vq, td)
         r_traj = ref.sample(t)
         r = engage.blend(t, r_traj) if engage is not None else r_traj
@@ -228,9 +354,10 @@ def simulate(
             dM_true = tuple(wdot[i] + qxF[i] / m_Ql0 for i in range(3))
 
         cols["t"].append(t)
-        cols["p_L"].append(p_L)
+        # Delayed measurements: score the true load (the measured one lags it).
+        cols["p_L"].append(plant.p_L if mocap_line is not None else p_L)
         cols["p_d"].append(r_traj.p)
-        cols["v_L"].append(v_L)
+        cols["v_L"].append(plant.v_L if mocap_line is not None else v_L)
         cols["v_d"].append(r_traj.v)
         cols["p_Q"].append(plant.p_Q)
         cols["F"].append(cmd.F)
@@ -248,15 +375,33 @@ def simulate(
 
         if airframe is not None:
             att = (
-                (att_meas if mocap else plant.attitude()) if cfg.controller.project_thrust else None
+                (att_meas if mocap or tel_on else plant.attitude())
+                if cfg.controller.project_thrust
+                else None
             )
             sp = conv.convert(cmd, att, t)
-            airframe.step(AttitudeTarget(sp.q, sp.thrust_norm, sp.body_rates), h)
+            command: object = AttitudeTarget(sp.q, sp.thrust_norm, sp.body_rates)
+            cols["q_sp"].append(sp.q)
         else:
             T = cmd.thrust
             F = cmd.F
             nF = math.sqrt(F[0] ** 2 + F[1] ** 2 + F[2] ** 2)
-            plant.step((F[0] / nF, F[1] / nF, F[2] / nF), T, h)
+            command = ((F[0] / nF, F[1] / nF, F[2] / nF), T)
+            cols["q_sp"].append(cmd.attitude)
+        if not chunked:
+            apply(command, h)
+        else:
+            if sp_line is not None:
+                sp_line.offer(t, command)
+                if first_cmd is None:
+                    first_cmd = command  # what the autopilot flew before the first one arrives
+            for j in range(n_sub):
+                c_j = command
+                if sp_line is not None:
+                    c_j = sp_line.get(t + j * h_sub) or first_cmd
+                apply(c_j, h_sub)
+                last = j == n_sub - 1
+                capture((k + 1) * h if last else t + (j + 1) * h_sub, last)
         if mocap:
             att_meas = plant.attitude()  # what the next cycle knows: one period old
         pl = plant.p_L

@@ -1,0 +1,227 @@
+"""plant.delays (issue 16 item 1): the delay line, the noise processes, and the offline simulator
+flying them (companion/model/sensing.py, companion/sim/offline.py)."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import numpy as np
+import pytest
+
+from companion.config import load_config
+from companion.config.core import LoopDelays
+from companion.model.sensing import AttitudeError, DelayLine, GyroNoise, ImuSensing, scaled
+from companion.sim.metrics import compute_metrics
+from companion.sim.offline import simulate
+from companion.sim.scenarios import with_scenario
+
+
+# -- the delay line --------------------------------------------------------------------------
+def _step_through(latency: float, rate: float | None, t_step: float, dt: float = 0.001):
+    """Offer a unit step at ``t_step`` every ``dt``; return (first time get() sees it, captures)."""
+    line: DelayLine[float] = DelayLine(latency, rate)
+    seen = None
+    captures = []
+    for k in range(1000):
+        t = k * dt
+        if line.offer(t, 1.0 if t >= t_step - 1e-12 else 0.0):
+            captures.append(t)
+        v = line.get(t)
+        if seen is None and v == 1.0:
+            seen = t
+    return seen, captures
+
+
+def test_delay_line_step_appears_latency_after_its_capture_at_the_rate():
+    # 100 Hz samples on the 1 kHz offers: captures at 0, 10, 20 ms ...; the step at 103 ms is
+    # first captured at 110 ms and must appear exactly 20 ms later, not one offer earlier.
+    seen, caps = _step_through(0.020, 100.0, 0.103)
+    assert np.allclose(np.diff(caps), 0.010)
+    assert seen == pytest.approx(0.130, abs=1e-9)
+    # Without a rate every offer is a sample: the step appears exactly the latency later.
+    seen, caps = _step_through(0.040, None, 0.1)
+    assert len(caps) == 1000
+    assert seen == pytest.approx(0.140, abs=1e-9)
+    # Zero latency, no rate: what was offered now.
+    seen, _ = _step_through(0.0, None, 0.1)
+    assert seen == pytest.approx(0.1, abs=1e-9)
+
+
+def test_delay_line_holds_between_samples_and_reports_nothing_too_young():
+    line: DelayLine[float] = DelayLine(0.005, 50.0)
+    line.offer(0.0, 1.0)
+    assert line.get(0.004) is None and line.oldest() == 1.0
+    assert line.get(0.005) == 1.0
+    assert not line.offer(0.01, 2.0)  # between grid points: not captured
+    assert line.offer(0.02, 3.0)
+    assert line.get(0.0249) == 1.0  # held
+    assert line.get(0.025) == 3.0
+    # A caller that paused does not get a burst: the grid moves past the pause.
+    assert line.offer(0.5, 4.0) and not line.offer(0.51, 5.0) and line.offer(0.52, 6.0)
+    arr = DelayLine(0.01, None)
+    for k in range(5):
+        arr.offer(k * 0.01, k)
+    assert [v for _, v in arr.arrivals(0.03)] == [0, 1, 2] and arr.arrivals(0.03) == []
+
+
+def test_delay_line_rejects_bad_parameters():
+    with pytest.raises(ValueError, match="latency_s"):
+        DelayLine(-0.01)
+    with pytest.raises(ValueError, match="rate_hz"):
+        DelayLine(0.01, 0.0)
+    with pytest.raises(ValueError, match="latency_s"):
+        DelayLine(math.nan)
+
+
+# -- the noise processes ---------------------------------------------------------------------
+def test_attitude_error_is_gauss_markov_with_the_configured_rms_and_correlation():
+    dt, tau = 0.002, 0.2
+    e = AttitudeError(1.5, tau, random.Random(3))
+    xs = np.empty((100_000, 3))
+    for k in range(xs.shape[0]):
+        e.step(dt)
+        xs[k] = e.x
+    rms = np.degrees(np.sqrt(np.mean(xs**2, axis=0)))
+    assert np.allclose(rms, 1.5, rtol=0.1), rms
+    lag = int(tau / dt)
+    x = xs[:, 0]
+    rho = np.mean(x[:-lag] * x[lag:]) / np.mean(x * x)
+    assert rho == pytest.approx(math.exp(-1.0), abs=0.08)
+    # The rotation it applies is that small angle.
+    q = e.apply((1.0, 0.0, 0.0, 0.0))
+    assert 2.0 * math.acos(min(1.0, q[0])) == pytest.approx(np.linalg.norm(xs[-1]), rel=1e-9)
+    # Seeded: the same seed, the same sequence; another seed, another.
+    a, b, c = (AttitudeError(1.0, tau, random.Random(s)) for s in (5, 5, 6))
+    for _ in range(10):
+        a.step(dt), b.step(dt), c.step(dt)
+    assert a.x == b.x and a.x != c.x
+
+
+def test_gyro_noise_white_and_low_passed():
+    sig = (0.14, 0.07, 0.03)
+    g = GyroNoise(sig, None, random.Random(1))
+    w = np.array([g.sample(0.001) for _ in range(40_000)])
+    assert np.allclose(w.std(axis=0), sig, rtol=0.03)
+    # First-order low-pass of white noise: rms sigma sqrt(alpha / (2 - alpha)).
+    f = GyroNoise(sig, 20.0, random.Random(1))
+    y = np.array([f.sample(0.001) for _ in range(40_000)])
+    alpha = 0.001 / (1.0 / (2.0 * math.pi * 20.0) + 0.001)
+    assert np.allclose(y.std(axis=0), np.array(sig) * math.sqrt(alpha / (2 - alpha)), rtol=0.06)
+    assert GyroNoise((0.0, 0.0, 0.0), 20.0, random.Random(1)).sample(0.001) == (0.0, 0.0, 0.0)
+
+
+def test_imu_sensing_streams_are_seeded_and_scaled_delays():
+    d = LoopDelays(gyro_noise=(0.1, 0.1, 0.1), attitude_noise_deg=1.0)
+    a, b = ImuSensing(d, 7), ImuSensing(d, 7)
+    q = (1.0, 0.0, 0.0, 0.0)
+    assert a.body(q, (0.0, 0.0, 0.0), 0.001) == b.body(q, (0.0, 0.0, 0.0), 0.001)
+    assert ImuSensing(d, 8).body(q, (0.0, 0.0, 0.0), 0.001) != b.body(q, (0.0, 0.0, 0.0), 0.001)
+    s = scaled(
+        LoopDelays(mocap_latency_s=0.01, gyro_noise=(0.1, 0.2, 0.3)),
+        mocap_latency=2.0,
+        gyro_noise=0.5,
+    )
+    assert s.mocap_latency_s == pytest.approx(0.02) and s.gyro_noise == pytest.approx(
+        (0.05, 0.1, 0.15)
+    )
+    with pytest.raises(ValueError, match="unknown delay factor"):
+        scaled(LoopDelays(), latency=1.0)
+
+
+# -- the offline simulator ---------------------------------------------------------------------
+def _run(config: str, preset: str | None, scenario: str, sets: list[str], duration: float = 10.0):
+    loaded = load_config(config, sets, vehicle_preset=preset)
+    cfg = with_scenario(loaded.config, scenario, sets)
+    cfg.scenario.duration = duration
+    res = simulate(cfg)
+    return res, compute_metrics(res, steady_after=min(cfg.scenario.steady_after, duration / 2))
+
+
+def _same_record(a, b) -> bool:
+    ra, rb = a.record, b.record
+    return all(
+        np.array_equal(getattr(ra, k), getattr(rb, k), equal_nan=True)
+        for k in ra.__dataclass_fields__
+    )
+
+
+ZERO = [
+    "plant.delays.mocap_latency_s=0",
+    "plant.delays.attitude_delay_s=0",
+    "plant.delays.setpoint_delay_s=0",
+    "plant.delays.gyro_noise=[0,0,0]",
+    "plant.delays.attitude_noise_deg=0",
+    "plant.delays.mocap_rate_hz=null",
+    "plant.delays.attitude_rate_hz=null",
+]
+
+
+@pytest.mark.parametrize(
+    "config,preset,scenario",
+    [("paper_sim", None, "circle-noise"), ("px4_mocap", "px4-sih", "circle")],
+)
+def test_zero_delays_fly_the_ideal_loop_bit_for_bit(config, preset, scenario):
+    """All of plant.delays at zero is the ideal loop: the same record, bit for bit, as the
+    ideal-loop settings; an almost-zero latency (below the clock's resolution) is the same loop
+    through the delay lines, to within the estimator's rounding."""
+    ideal, m0 = _run(config, preset, scenario, ZERO, 6.0)
+    again, _ = _run(config, preset, scenario, [], 6.0)
+    assert _same_record(ideal, again) or preset is not None  # the preset may carry delays
+    tiny, m1 = _run(config, preset, scenario, [*ZERO, "plant.delays.mocap_latency_s=1e-12"], 6.0)
+    assert m1["rmse_steady_m"] == pytest.approx(m0["rmse_steady_m"], rel=0.02, abs=1e-3)
+
+
+def test_mocap_latency_40ms_is_measurably_worse_and_truth_is_delayed_too():
+    _, m0 = _run("px4_mocap", "px4-sih", "circle", ZERO)
+    _, m4 = _run("px4_mocap", "px4-sih", "circle", [*ZERO, "plant.delays.mocap_latency_s=0.04"])
+    assert not m4["diverged"]
+    assert m4["rmse_steady_m"] > 1.5 * m0["rmse_steady_m"], (
+        m0["rmse_steady_m"],
+        m4["rmse_steady_m"],
+    )
+    # sim.measurement truth: the controller's state is the delayed truth.
+    tr = [*ZERO, "sim.measurement=truth"]
+    _, t0 = _run("px4_mocap", "px4-sih", "circle", tr)
+    _, t4 = _run("px4_mocap", "px4-sih", "circle", [*tr, "plant.delays.mocap_latency_s=0.04"])
+    assert t4["rmse_steady_m"] > 1.5 * t0["rmse_steady_m"], (
+        t0["rmse_steady_m"],
+        t4["rmse_steady_m"],
+    )
+
+
+def test_telemetry_setpoint_delay_and_imu_noise_reach_the_loop():
+    base, m0 = _run("px4_mocap", "px4-sih", "hover", ZERO, 8.0)
+    for extra in (
+        "plant.delays.attitude_delay_s=0.03",
+        "plant.delays.setpoint_delay_s=0.03",
+        "plant.delays.gyro_noise=[0.14,0.07,0.03]",
+        "plant.delays.attitude_noise_deg=2.0",
+    ):
+        res, m = _run("px4_mocap", "px4-sih", "hover", [*ZERO, extra], 8.0)
+        assert not m["diverged"], extra
+        assert not _same_record(base, res), extra
+    # The IMU noise shows in what the controller sends: chatter above 2 Hz grows.
+    _, mn = _run(
+        "px4_mocap", "px4-sih", "hover", [*ZERO, "plant.delays.attitude_noise_deg=2.0"], 8.0
+    )
+    assert mn["chatter_deg"] > m0["chatter_deg"] + 0.5, (m0["chatter_deg"], mn["chatter_deg"])
+    # Seeded: the same run twice is the same.
+    a, _ = _run(
+        "px4_mocap", "px4-sih", "hover", [*ZERO, "plant.delays.attitude_noise_deg=2.0"], 3.0
+    )
+    b, _ = _run(
+        "px4_mocap", "px4-sih", "hover", [*ZERO, "plant.delays.attitude_noise_deg=2.0"], 3.0
+    )
+    assert _same_record(a, b)
+
+
+def test_setpoint_delay_on_the_paper_plant():
+    _, m0 = _run("paper_sim", None, "circle", ZERO, 10.0)
+    # The paper's gains have little delay margin: 20 ms already costs a factor of 5 (0.066 ->
+    # 0.39 m measured).
+    _, m1 = _run("paper_sim", None, "circle", [*ZERO, "plant.delays.setpoint_delay_s=0.02"], 10.0)
+    assert m1["rmse_steady_m"] > m0["rmse_steady_m"] * 2.0, (
+        m0["rmse_steady_m"],
+        m1["rmse_steady_m"],
+    )
