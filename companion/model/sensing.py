@@ -18,20 +18,23 @@ model shared by the offline simulator (companion/sim/offline.py), the simulated 
 - :class:`ImuSensing`: both noises for one vehicle: what its inner loop measures of itself
   (:meth:`ImuSensing.body`) and what its telemetry reports (:meth:`ImuSensing.estimate`).
 
-Each noise process draws from its own ``random.Random`` seeded from the run's seed, so that the
+Each noise process draws from its own :class:`Normals` stream seeded from the run's seed, so that the
 runs are reproducible and the other random streams (measurement noise, gusts) are unchanged by
 switching the sensing noise on. Zero delays and zero noise are the ideal loop: the simulators
 then skip this module, so that earlier results are reproduced bit for bit.
 
-Pure computation: plain floats and tuples, a deque; no I/O.
+Pure computation: plain floats and tuples, a deque (numpy only draws the normals in blocks);
+no I/O.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
-import random
 from collections import deque
 from typing import Any, Generic, TypeVar
+
+import numpy as np
 
 from companion.config.core import LoopDelays
 from companion.types import Quat, Vec3
@@ -63,9 +66,32 @@ def delays_active(d: LoopDelays) -> bool:
 
 
 def sub_seed(seed: int, stream: str) -> str:
-    """The seed of one named random stream of a run (``random.Random`` hashes a str
-    deterministically, independent of PYTHONHASHSEED)."""
+    """The seed of one named random stream of a run (:class:`Normals` hashes it with SHA-256:
+    independent of PYTHONHASHSEED and of the run's other streams)."""
     return f"{stream}:{int(seed)}"
+
+
+class Normals:
+    """Standard normal draws of one seeded stream, made in blocks by numpy (a draw costs
+    ~0.05 us here against ~0.5 us for ``random.gauss``), reproducible from ``seed`` alone."""
+
+    __slots__ = ("_g", "_buf", "_i")
+
+    BLOCK = 1024  # draws of three
+
+    def __init__(self, seed: int | str) -> None:
+        h = hashlib.sha256(str(seed).encode()).digest()
+        self._g = np.random.default_rng(int.from_bytes(h[:8], "little"))
+        self._buf: list[float] = []
+        self._i = 0
+
+    def three(self) -> tuple[float, float, float]:
+        i, b = self._i, self._buf
+        if i + 3 > len(b):
+            b = self._buf = self._g.standard_normal(self.BLOCK * 3).tolist()
+            i = 0
+        self._i = i + 3
+        return b[i], b[i + 1], b[i + 2]
 
 
 class DelayLine(Generic[T]):
@@ -136,12 +162,11 @@ class DelayLine(Generic[T]):
 
 
 def _small_rotation(x: float, y: float, z: float) -> Quat:
-    """The unit quaternion of the rotation vector ``(x, y, z)`` (rad)."""
-    a = math.sqrt(x * x + y * y + z * z)
-    if a < 1e-12:
-        return (1.0, 0.5 * x, 0.5 * y, 0.5 * z)
-    s = math.sin(0.5 * a) / a
-    return (math.cos(0.5 * a), s * x, s * y, s * z)
+    """The unit quaternion of the small rotation vector ``(x, y, z)`` (rad): ``(1, v/2)``
+    normalised, whose angle ``2 atan(|v|/2)`` is ``|v|`` to 1e-4 relative at 3 deg (no sin/cos on
+    the hot path)."""
+    n = 1.0 / math.sqrt(1.0 + 0.25 * (x * x + y * y + z * z))
+    return (n, 0.5 * n * x, 0.5 * n * y, 0.5 * n * z)
 
 
 def _qmul(a: Quat, b: Quat) -> Quat:
@@ -160,14 +185,15 @@ class AttitudeError:
 
     __slots__ = ("sigma", "tau", "rng", "x", "_dt", "_a", "_b")
 
-    def __init__(self, rms_deg: float, tau_s: float, rng: random.Random) -> None:
+    def __init__(self, rms_deg: float, tau_s: float, rng: Normals) -> None:
         if not (tau_s > 0.0):
             raise ValueError(f"attitude_noise_tau_s must be > 0, got {tau_s!r}")
         self.sigma = math.radians(rms_deg)
         self.tau = tau_s
         self.rng = rng
-        g, s = rng.gauss, self.sigma
-        self.x: Vec3 = (s * g(0.0, 1.0), s * g(0.0, 1.0), s * g(0.0, 1.0)) if s > 0 else (0.0,) * 3
+        s = self.sigma
+        w = rng.three() if s > 0.0 else (0.0, 0.0, 0.0)
+        self.x: Vec3 = (s * w[0], s * w[1], s * w[2])
         self._dt = -1.0
         self._a = self._b = 0.0
 
@@ -179,12 +205,9 @@ class AttitudeError:
             self._dt = dt
             self._a = math.exp(-dt / self.tau)
             self._b = self.sigma * math.sqrt(max(0.0, 1.0 - self._a * self._a))
-        a, b, g, x = self._a, self._b, self.rng.gauss, self.x
-        self.x = (
-            a * x[0] + b * g(0.0, 1.0),
-            a * x[1] + b * g(0.0, 1.0),
-            a * x[2] + b * g(0.0, 1.0),
-        )
+        a, b, x = self._a, self._b, self.x
+        w = self.rng.three()
+        self.x = (a * x[0] + b * w[0], a * x[1] + b * w[1], a * x[2] + b * w[2])
 
     def apply(self, q: Quat) -> Quat:
         """``q (x) dq``: the true attitude seen through the current error (body frame)."""
@@ -200,7 +223,7 @@ class GyroNoise:
 
     __slots__ = ("sigma", "rc", "rng", "y", "_dt", "_alpha", "on")
 
-    def __init__(self, sigma: Vec3, cutoff_hz: float | None, rng: random.Random) -> None:
+    def __init__(self, sigma: Vec3, cutoff_hz: float | None, rng: Normals) -> None:
         self.sigma = (float(sigma[0]), float(sigma[1]), float(sigma[2]))
         self.on = any(s > 0.0 for s in self.sigma)
         self.rc = 1.0 / (2.0 * math.pi * cutoff_hz) if cutoff_hz is not None else None
@@ -213,8 +236,9 @@ class GyroNoise:
         """The noise of the next gyro sample, ``dt`` s after the previous one."""
         if not self.on:
             return (0.0, 0.0, 0.0)
-        g, s = self.rng.gauss, self.sigma
-        w = (s[0] * g(0.0, 1.0), s[1] * g(0.0, 1.0), s[2] * g(0.0, 1.0))
+        s = self.sigma
+        z = self.rng.three()
+        w = (s[0] * z[0], s[1] * z[1], s[2] * z[2])
         if self.rc is None:
             self.y = w
             return w
@@ -238,12 +262,12 @@ class ImuSensing:
 
     def __init__(self, d: LoopDelays, seed: int, filter_gyro: bool = True) -> None:
         self.att_err = AttitudeError(
-            d.attitude_noise_deg, d.attitude_noise_tau_s, random.Random(sub_seed(seed, "att"))
+            d.attitude_noise_deg, d.attitude_noise_tau_s, Normals(sub_seed(seed, "att"))
         )
         self.gyro = GyroNoise(
             tuple(d.gyro_noise),  # type: ignore[arg-type]
             d.gyro_cutoff_hz if filter_gyro else None,
-            random.Random(sub_seed(seed, "gyro")),
+            Normals(sub_seed(seed, "gyro")),
         )
         self.q_est: Quat | None = None
 

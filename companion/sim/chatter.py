@@ -56,18 +56,6 @@ class _Biquad:
         self.x1 = self.x2 = x
         self.y1 = self.y2 = 0.0
 
-    def __call__(self, x: float) -> float:
-        y = (
-            self.b0 * x
-            + self.b1 * self.x1
-            + self.b2 * self.x2
-            - self.a1 * self.y1
-            - self.a2 * self.y2
-        )
-        self.x2, self.x1 = self.x1, x
-        self.y2, self.y1 = self.y1, y
-        return y
-
 
 class ChatterMeter:
     """Streaming rms above ``cutoff_hz`` of the roll and pitch of a set-point sequence."""
@@ -115,13 +103,19 @@ class ChatterMeter:
             for axis in range(2):
                 for bq, qf in zip(self._f[axis], _QS):
                     bq.set_highpass(self.fc, dt, qf)
+        counted = count and t - self._t_start >= self.settle
         for axis in range(2):
             f1, f2 = self._f[axis]
-            y = f2(f1(rp[axis]))
-            if count and t - self._t_start >= self.settle:
+            x = rp[axis]
+            # two biquads, inlined (the run loop calls this every cycle)
+            y1 = f1.b0 * x + f1.b1 * f1.x1 + f1.b2 * f1.x2 - f1.a1 * f1.y1 - f1.a2 * f1.y2
+            f1.x2, f1.x1, f1.y2, f1.y1 = f1.x1, x, f1.y1, y1
+            y = f2.b0 * y1 + f2.b1 * f2.x1 + f2.b2 * f2.x2 - f2.a1 * f2.y1 - f2.a2 * f2.y2
+            f2.x2, f2.x1, f2.y2, f2.y1 = f2.x1, y1, f2.y1, y
+            if counted:
                 self._ss[axis] += y * y
-                if axis == 1:
-                    self.n += 1
+        if counted:
+            self.n += 1
 
     def rms_deg(self) -> tuple[float, float]:
         """(roll, pitch) rms above the cutoff, degrees; NaN when nothing was counted."""
