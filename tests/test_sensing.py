@@ -156,18 +156,44 @@ ZERO = [
 ]
 
 
-@pytest.mark.parametrize(
-    "config,preset,scenario",
-    [("paper_sim", None, "circle-noise"), ("px4_mocap", "px4-sih", "circle")],
+# sha256 (first 20 hex) of these fields of a 4 s run, computed with the code before plant.delays
+# had any effect (main at 1fbebce): zero delays must keep today's numbers bit for bit.
+PINNED_FIELDS = (
+    "t",
+    "p_L",
+    "v_L",
+    "p_Q",
+    "F",
+    "thrust",
+    "tilt_deg",
+    "tension",
+    "q",
+    "q_d",
+    "saturated",
 )
-def test_zero_delays_fly_the_ideal_loop_bit_for_bit(config, preset, scenario):
-    """All of plant.delays at zero is the ideal loop: the same record, bit for bit, as the
-    ideal-loop settings; an almost-zero latency (below the clock's resolution) is the same loop
-    through the delay lines, to within the estimator's rounding."""
-    ideal, m0 = _run(config, preset, scenario, ZERO, 6.0)
-    again, _ = _run(config, preset, scenario, [], 6.0)
-    assert _same_record(ideal, again) or preset is not None  # the preset may carry delays
-    tiny, m1 = _run(config, preset, scenario, [*ZERO, "plant.delays.mocap_latency_s=1e-12"], 6.0)
+PINNED = [
+    ("paper_sim", None, "circle-noise", "3c7eb5a52c19a6d5fae4"),
+    ("px4_mocap", "px4-sih", "circle", "3c46134f1ebe6ccdcfca"),
+    ("ardupilot_mocap", "ardupilot-quad", "hover", "2201821253115702ca50"),
+]
+
+
+@pytest.mark.parametrize("config,preset,scenario,digest", PINNED)
+def test_zero_delays_fly_the_ideal_loop_bit_for_bit(config, preset, scenario, digest):
+    """All of plant.delays at zero is the ideal loop of earlier releases, bit for bit; an
+    almost-zero latency (below the clock's resolution) is the same loop through the delay lines,
+    to within the estimator's rounding."""
+    import hashlib
+
+    ideal, m0 = _run(config, preset, scenario, ZERO, 4.0)
+    h = hashlib.sha256()
+    for k in PINNED_FIELDS:
+        h.update(getattr(ideal.record, k).tobytes())
+    assert h.hexdigest()[:20] == digest
+    if preset is None:  # the paper's configs carry no delays: their defaults are the ideal loop
+        again, _ = _run(config, preset, scenario, [], 4.0)
+        assert _same_record(ideal, again)
+    _, m1 = _run(config, preset, scenario, [*ZERO, "plant.delays.mocap_latency_s=1e-12"], 4.0)
     assert m1["rmse_steady_m"] == pytest.approx(m0["rmse_steady_m"], rel=0.02, abs=1e-3)
 
 

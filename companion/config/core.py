@@ -3,6 +3,7 @@ simulation and scenario (reference, initial condition, noise)."""
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 from pydantic import Field, model_validator
@@ -292,7 +293,8 @@ class LoopDelays(Strict):
       loop's feedback, low-passed at ``gyro_cutoff_hz`` as the firmware's gyro filter does; the
       attitude estimate's error, a first-order Gauss-Markov rotation of ``attitude_noise_deg`` rms
       per axis and correlation time ``attitude_noise_tau_s``, seen by the inner loop and in the
-      telemetry.
+      telemetry; white accelerometer noise (``accel_noise``, m/s^2 std per axis, FRD), used only
+      where a firmware runs its own estimator on our IMU (the physics servers' HIL_SENSOR / JSON).
     """
 
     mocap_latency_s: float = Field(0.0, ge=0, le=0.5, description="s")
@@ -301,9 +303,18 @@ class LoopDelays(Strict):
     attitude_rate_hz: float | None = Field(None, gt=0, le=2000, description="Hz; None: control")
     setpoint_delay_s: float = Field(0.0, ge=0, le=0.5, description="s")
     gyro_noise: Vec3List = Field((0.0, 0.0, 0.0), description="rad/s std per axis (FRD)")
+    accel_noise: Vec3List = Field((0.0, 0.0, 0.0), description="m/s^2 std per axis (FRD)")
     gyro_cutoff_hz: float = Field(40.0, gt=0, description="the rate loop's gyro low-pass, Hz")
     attitude_noise_deg: float = Field(0.0, ge=0, le=20, description="deg rms per axis")
     attitude_noise_tau_s: float = Field(0.2, gt=0, description="s")
+
+    @model_validator(mode="after")
+    def _noise_levels(self) -> LoopDelays:
+        for name in ("gyro_noise", "accel_noise"):
+            v = getattr(self, name)
+            if not all(math.isfinite(x) and x >= 0.0 for x in v):
+                raise ValueError(f"{name}: expected three finite standard deviations >= 0, got {v}")
+        return self
 
 
 class AxisResponse(Strict):

@@ -29,6 +29,13 @@ from typing import Any
 # light load at 0.2 g at 1 m/s and tilt the cable by 11 deg: the paper's vehicle keeps it.
 LOAD_DRAG = 0.01
 
+# plant.delays of the lab both SITL presets fly in (companion/model/sensing.py). Mocap: an
+# OptiTrack / Vicon system at 120 Hz (the emitter's default rate) reports a frame 3-6 ms after the
+# exposure (processing + NatNet / DataStream), plus the LAN and the receiver: 8 ms from exposure to
+# the companion's socket. The 120 Hz grid adds its own hold (4 ms on average) on top.
+MOCAP_LATENCY_S = 0.008
+MOCAP_RATE_HZ = 120.0
+
 PRESETS: dict[str, dict[str, Any]] = {
     "px4-sih": {
         "vehicle": {"quad_mass": 1.0, "load_mass": 0.05, "cable_length": 0.4},
@@ -50,6 +57,28 @@ PRESETS: dict[str, dict[str, Any]] = {
                 "spin_max": 1.0,
                 "body_drag": 1.0,
                 "angular_drag": 0.025,
+            },
+            # PX4 SIH's sensing (src/modules/simulation/simulator_sih/sih.cpp,
+            # reconstruct_sensors_signals): white noise on every IMU sample while the thrust is
+            # non-zero, gyro sigma 0.14 / 0.07 / 0.03 rad/s, accel 0.5 / 1.7 / 1.4 m/s^2 (0.01
+            # and 0.1 when disarmed; the newest main disables the armed levels, "too much noise
+            # at least for the low update rate": set these to 0.01 / 0.1 for such a build). The
+            # PX4 inner-loop model filters the gyro itself (IMU_GYRO_CUTOFF 40 Hz). EKF2's
+            # attitude error: 1.5 deg rms with 0.05 s correlation gives the ~1.4 deg rms above
+            # 2 Hz measured in SIH's ATTITUDE_QUATERNION (firmware.md). ATTITUDE_QUATERNION at the
+            # 50 Hz the companion asks for, 4 ms after the estimate (MAVLink stream scheduling);
+            # a set point acts 4 ms after it is sent (receiver -> mc_att_control's next run at
+            # IMU_INTEG_RATE 250 Hz).
+            "delays": {
+                "mocap_latency_s": MOCAP_LATENCY_S,
+                "mocap_rate_hz": MOCAP_RATE_HZ,
+                "attitude_delay_s": 0.004,
+                "attitude_rate_hz": 50.0,
+                "setpoint_delay_s": 0.004,
+                "gyro_noise": [0.14, 0.07, 0.03],
+                "accel_noise": [0.5, 1.7, 1.4],
+                "attitude_noise_deg": 1.5,
+                "attitude_noise_tau_s": 0.05,
             },
         },
         "limits": {"thrust_max": 17.0, "thrust_min": 2.0, "tilt_max_deg": 35.0},
@@ -84,6 +113,18 @@ PRESETS: dict[str, dict[str, Any]] = {
                 # Rotor momentum drag ~0.72 N/(m/s) at hover plus the frame's quadratic drag.
                 "body_drag": 0.8,
                 "angular_drag": 0.0015,
+            },
+            # ArduPilot SITL's sensing: SIM_GYR1_RND and SIM_ACC1_RND default to 0
+            # (libraries/SITL/SITL.cpp), so the IMU and the EKF3 output are nearly noise-free
+            # (firmware.md). ATTITUDE_QUATERNION at the 50 Hz asked for, 3 ms after the estimate;
+            # GUIDED takes a target at the next 400 Hz main-loop run, 3 ms after it is sent.
+            "delays": {
+                "mocap_latency_s": MOCAP_LATENCY_S,
+                "mocap_rate_hz": MOCAP_RATE_HZ,
+                "attitude_delay_s": 0.003,
+                "attitude_rate_hz": 50.0,
+                "setpoint_delay_s": 0.003,
+                "gyro_cutoff_hz": 20.0,
             },
         },
         "limits": {"thrust_max": 60.0, "thrust_min": 6.0, "tilt_max_deg": 35.0},
