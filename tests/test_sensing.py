@@ -250,3 +250,63 @@ def test_setpoint_delay_on_the_paper_plant():
         m0["rmse_steady_m"],
         m1["rmse_steady_m"],
     )
+
+
+# -- the Monte Carlo's draws -----------------------------------------------------------------
+def test_montecarlo_draws_delays_reproducibly_and_keeps_the_model_error_draws():
+    from companion.sim.montecarlo import FACTORS, apply_sample, draw_samples
+
+    a, b = draw_samples(40, 3), draw_samples(40, 3)
+    assert a == b
+    lat = np.array([[s.mocap_latency, s.attitude_delay, s.setpoint_delay] for s in a])
+    noise = np.array([[s.gyro_noise, s.attitude_noise] for s in a])
+    assert lat.min() >= 0.0 and lat.max() <= 2.0 and lat.std() > 0.4
+    assert noise.min() >= 0.7 and noise.max() <= 1.3 and noise.std() > 0.1
+    assert draw_samples(40, 4)[0].mocap_latency != a[0].mocap_latency
+    # The model-error factors and seeds of a seed are those earlier releases drew.
+    rng = np.random.default_rng(3)
+    f = rng.uniform(0.7, 1.3, size=(40, len(FACTORS)))
+    assert [s.load_mass for s in a] == list(f[:, 0]) and [s.thrust_scale for s in a] == list(
+        f[:, 3]
+    )
+    assert [s.seed for s in a] == [int(x) for x in rng.integers(0, 2**31 - 1, size=40)]
+    narrow = draw_samples(40, 3, latency_range=(1.0, 1.0))
+    assert all(s.mocap_latency == 1.0 for s in narrow)
+    with pytest.raises(ValueError, match="latency_range"):
+        draw_samples(2, 0, latency_range=(1.0, 0.5))
+    # Applied to the preset's nominal delays.
+    cfg = load_config("px4_mocap", [], vehicle_preset="px4-sih").config
+    s = a[0]
+    d = apply_sample(cfg, s).plant.delays
+    nom = cfg.plant.delays
+    assert d.mocap_latency_s == pytest.approx(nom.mocap_latency_s * s.mocap_latency)
+    assert d.setpoint_delay_s == pytest.approx(nom.setpoint_delay_s * s.setpoint_delay)
+    assert d.gyro_noise[0] == pytest.approx(nom.gyro_noise[0] * s.gyro_noise)
+    assert d.accel_noise[1] == pytest.approx(nom.accel_noise[1] * s.gyro_noise)
+    assert d.attitude_noise_deg == pytest.approx(nom.attitude_noise_deg * s.attitude_noise)
+
+
+def test_montecarlo_with_delays_runs_scalar_and_varies_per_run():
+    from companion.sim.montecarlo import choose_engine, run_montecarlo
+
+    sets = ["plant.delays.setpoint_delay_s=0.01", "plant.delays.mocap_latency_s=0.01"]
+    loaded = load_config("paper_sim", sets)
+    cfg = with_scenario(loaded.config, "circle", sets)
+    cfg.scenario.duration = 4.0
+    cfg.scenario.steady_after = 2.0
+    used, why = choose_engine(cfg, "batched")
+    assert used == "scalar" and any("plant.delays" in w for w in why)
+    r1 = run_montecarlo(cfg, 3, seed=5, spread=0.0, progress=False)
+    r2 = run_montecarlo(cfg, 3, seed=5, spread=0.0, progress=False)
+    e1 = [r["rmse_steady_m"] for r in r1]
+    assert e1 == [r["rmse_steady_m"] for r in r2]
+    assert len(set(e1)) == 3  # spread 0: only the latency draws differ between the runs
+    # Without delays the batched engine still runs, with the same per-run results as scalar.
+    base = with_scenario(load_config("paper_sim", []).config, "circle", [])
+    base.scenario.duration = 4.0
+    base.scenario.steady_after = 2.0
+    assert choose_engine(base, "batched") == ("batched", [])
+    rb = run_montecarlo(base, 2, seed=5, progress=False, engine="batched")
+    rs = run_montecarlo(base, 2, seed=5, progress=False, engine="scalar")
+    for x, y in zip(rb, rs):
+        assert x["rmse_steady_m"] == pytest.approx(y["rmse_steady_m"], abs=1e-12)

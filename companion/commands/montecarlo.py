@@ -25,6 +25,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--spread", type=nonnegative_float, default=0.3, help="relative model error, uniform +-"
     )
     p.add_argument(
+        "--latency-range",
+        type=nonnegative_float,
+        nargs=2,
+        default=(0.0, 2.0),
+        metavar=("LOW", "HIGH"),
+        help="each plant.delays latency drawn uniform in [LOW, HIGH] x its nominal (default 0 2)",
+    )
+    p.add_argument(
         "--fail-rmse", type=positive_float, default=0.2, help="failure bound, m (steady RMSE)"
     )
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
@@ -97,6 +105,7 @@ def main(args: argparse.Namespace) -> int:
             scheduler=args.scheduler,
             engine=args.engine,
             stats=run_stats,
+            latency_range=tuple(args.latency_range),
         )
     except (ValueError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -116,6 +125,7 @@ def main(args: argparse.Namespace) -> int:
         controller=cfg.controller.type,
         seed=args.seed,
         spread=args.spread,
+        latency_range=list(args.latency_range),
         workers=args.workers,
         scheduler=args.scheduler,
         wall_time_s=wall,

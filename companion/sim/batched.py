@@ -83,6 +83,11 @@ def unsupported(cfg: Config) -> list[str]:
     tg = c.thrust_gain
     if c.type != "quad" and c.prefilter.enabled and tg.enabled and tg.method == "rls":
         why.append("controller.thrust_gain.method rls (only 'calibrate')")
+    from companion.model.sensing import delays_active, noise_active
+
+    d = cfg.plant.delays
+    if delays_active(d) or noise_active(d):
+        why.append("plant.delays (no delay lines or IMU noise: only the ideal loop)")
     return why
 
 

@@ -3,7 +3,9 @@
 Each run draws independent uniform factors in ``[1 - spread, 1 + spread]`` (default +-30 %) on the
 truth plant's ``load_mass``, ``cable_length``, ``quad_mass`` and ``thrust_scale`` (the controller
 keeps its nominal model, ``vehicle``), and its own seed, which drives the measurement noise and the
-Dryden-like turbulence of ``plant.gust`` (companion.sim.offline.simulate). A run fails when it
+Dryden-like turbulence of ``plant.gust`` (companion.sim.offline.simulate). ``plant.delays`` is
+drawn too (``DELAY_FACTORS``): each latency uniform in [0, 2] x its nominal (``latency_range``),
+the IMU and attitude-estimate noise levels in [1 - spread, 1 + spread] x theirs. A run fails when it
 diverged, its steady RMSE (``t >= scenario.steady_after``) exceeds ``fail_rmse`` (0.2 m), or the
 cable went slack.
 
@@ -40,6 +42,17 @@ import numpy as np
 from companion.config import Config
 
 FACTORS = ("load_mass", "cable_length", "quad_mass", "thrust_scale")
+# Factors on plant.delays (companion.model.sensing.scaled): the latencies uniform in
+# LATENCY_RANGE x nominal, the IMU noise levels (gyro and accel together; the attitude estimate's)
+# in [1 - spread, 1 + spread]. A nominal of zero stays zero.
+DELAY_FACTORS = (
+    "mocap_latency",
+    "attitude_delay",
+    "setpoint_delay",
+    "gyro_noise",
+    "attitude_noise",
+)
+LATENCY_RANGE = (0.0, 2.0)
 FAIL_RMSE_M = 0.2
 
 
@@ -53,16 +66,44 @@ class Sample:
     cable_length: float
     quad_mass: float
     thrust_scale: float
+    mocap_latency: float = 1.0
+    attitude_delay: float = 1.0
+    setpoint_delay: float = 1.0
+    gyro_noise: float = 1.0
+    attitude_noise: float = 1.0
 
 
-def draw_samples(n: int, seed: int = 0, spread: float = 0.3) -> list[Sample]:
-    """``n`` reproducible draws: uniform factors in [1 - spread, 1 + spread], distinct seeds."""
+def draw_samples(
+    n: int,
+    seed: int = 0,
+    spread: float = 0.3,
+    latency_range: tuple[float, float] = LATENCY_RANGE,
+) -> list[Sample]:
+    """``n`` reproducible draws: uniform factors in [1 - spread, 1 + spread], distinct seeds, and
+    the plant.delays factors (DELAY_FACTORS: latencies uniform in ``latency_range``, noise levels
+    in [1 - spread, 1 + spread]) from a stream of their own, so that the model-error draws of a
+    seed are those of earlier releases."""
     if not 0.0 <= spread < 1.0:
         raise ValueError(f"spread must be in [0, 1), got {spread}")
+    lo, hi = latency_range
+    if not (0.0 <= lo <= hi and math.isfinite(hi)):
+        raise ValueError(f"latency_range must be 0 <= low <= high, got {latency_range}")
     rng = np.random.default_rng(seed)
     f = rng.uniform(1.0 - spread, 1.0 + spread, size=(n, len(FACTORS)))
     seeds = rng.integers(0, 2**31 - 1, size=n)
-    return [Sample(i, int(seeds[i]), *(float(x) for x in f[i])) for i in range(n)]
+    dr = np.random.default_rng([seed, 16])
+    lat = dr.uniform(lo, hi, size=(n, 3))
+    noise = dr.uniform(1.0 - spread, 1.0 + spread, size=(n, 2))
+    return [
+        Sample(
+            i,
+            int(seeds[i]),
+            *(float(x) for x in f[i]),
+            *(float(x) for x in lat[i]),
+            *(float(x) for x in noise[i]),
+        )
+        for i in range(n)
+    ]
 
 
 def apply_sample(cfg: Config, s: Sample) -> Config:
@@ -73,6 +114,17 @@ def apply_sample(cfg: Config, s: Sample) -> Config:
     p["cable_length"] *= s.cable_length
     p["quad_mass"] *= s.quad_mass
     p["thrust_scale"] *= s.thrust_scale
+    d = p["delays"]
+    # Held inside the schema's bounds (0.5 s, 20 deg): a draw past them is that bound.
+    for key, fac in (
+        ("mocap_latency_s", s.mocap_latency),
+        ("attitude_delay_s", s.attitude_delay),
+        ("setpoint_delay_s", s.setpoint_delay),
+    ):
+        d[key] = min(d[key] * fac, 0.5)
+    d["gyro_noise"] = [x * s.gyro_noise for x in d["gyro_noise"]]
+    d["accel_noise"] = [x * s.gyro_noise for x in d["accel_noise"]]
+    d["attitude_noise_deg"] = min(d["attitude_noise_deg"] * s.attitude_noise, 20.0)
     return Config.model_validate(data)
 
 
@@ -237,13 +289,14 @@ def run_montecarlo(
     scheduler: str | None = None,
     engine: str = "batched",
     stats: dict[str, Any] | None = None,
+    latency_range: tuple[float, float] = LATENCY_RANGE,
 ) -> list[dict[str, Any]]:
     """Run ``runs`` samples of ``cfg`` (its scenario) over ``workers`` processes, or on the Dask
     cluster at ``scheduler`` (``tcp://HOST:PORT``, companion.sim.cluster; ``workers`` is then
     ignored); results in sample order. A tqdm bar goes to stderr when ``progress``. ``engine``
     as ``choose_engine``; ``stats`` (if given) receives the engine used, why not batched, and for
     batched the peak worker RSS and the scalar re-runs."""
-    jobs = [Job(s) for s in draw_samples(runs, seed, spread)]
+    jobs = [Job(s) for s in draw_samples(runs, seed, spread, latency_range)]
     return run_jobs(cfg, jobs, workers, fail_rmse, progress, scheduler, engine, stats)
 
 
