@@ -13,7 +13,8 @@ class MocapEmitterConfig(Strict):
     to: str = "127.0.0.1:15005"
     rate_hz: float = Field(120.0, gt=0, le=1000)
     noise_p: float = Field(0.0, ge=0, description="m, per axis")
-    latency_s: float = Field(0.0, ge=0)
+    # Deprecated: adds to plant.delays.mocap_latency_s (companion.vehicle.emitter.emitter_config).
+    latency_s: float = Field(0.0, ge=0, description="deprecated: use plant.delays.mocap_latency_s")
     jitter_s: float = Field(0.0, ge=0)
     drop_prob: float = Field(0.0, ge=0, le=1)
     reorder_prob: float = Field(0.0, ge=0, le=1)

@@ -16,6 +16,7 @@ import socket
 import struct
 from dataclasses import dataclass
 
+from companion.config import Config
 from companion.config.sim_vehicle import MocapEmitterConfig
 from companion.mocap.receiver import parse_hostport
 from companion.types import Quat, Vec3
@@ -48,6 +49,26 @@ def encode_qslm(seq: int, t_us: int, bodies: list[BodySample]) -> bytes:
         v = b.v if b.v is not None else _NAN3
         parts.append(QSLM_BODY.pack(b.body_id, flags, *b.p, *b.q, *v, b.error))
     return b"".join(parts)
+
+
+def emitter_config(cfg: Config) -> tuple[MocapEmitterConfig, str | None]:
+    """The emitter's settings under the one delay model of every simulator (``plant.delays``,
+    companion/model/sensing.py): latency ``plant.delays.mocap_latency_s`` and, when set,
+    ``plant.delays.mocap_rate_hz`` in place of ``sim_vehicle.mocap.rate_hz``. The older
+    ``sim_vehicle.mocap.latency_s`` is a deprecated alias that adds to it; the second item is the
+    message saying so (None when it is 0)."""
+    mc, d = cfg.sim_vehicle.mocap, cfg.plant.delays
+    note = None
+    if mc.latency_s > 0.0:
+        note = (
+            f"sim_vehicle.mocap.latency_s ({mc.latency_s:g} s) is deprecated: it adds to "
+            f"plant.delays.mocap_latency_s ({d.mocap_latency_s:g} s), the mocap latency every "
+            "simulator models; set that instead"
+        )
+    upd: dict[str, float] = {"latency_s": d.mocap_latency_s + mc.latency_s}
+    if d.mocap_rate_hz is not None:
+        upd["rate_hz"] = d.mocap_rate_hz
+    return mc.model_copy(update=upd), note
 
 
 def destination(text: str) -> tuple[str, int]:

@@ -1,6 +1,8 @@
 """I/O shared by the two firmware physics servers: the mocap publisher (the same QSLM emitter as
-the simulated vehicle, vehicle = body 1, load = body 2) and the optional lock-step with the
-companion (acknowledgements of :mod:`companion.mocap.lockstep`)."""
+the simulated vehicle, vehicle = body 1, load = body 2, latency from ``plant.delays``), the
+optional lock-step with the companion (acknowledgements of :mod:`companion.mocap.lockstep`), and
+the IMU noise of ``plant.delays`` (the firmware runs its own estimator on it, so the delay model's
+attitude-estimate error and telemetry delays are the firmware's own, not modelled here)."""
 
 from __future__ import annotations
 
@@ -8,11 +10,32 @@ import select
 import time
 from collections.abc import Callable
 
+from companion.config import Config
 from companion.config.sim_vehicle import MocapEmitterConfig
 from companion.mocap.lockstep import parse_ack
+from companion.types import Vec3
 
-from .emitter import MocapEmitter
+from .emitter import MocapEmitter, emitter_config
 from .firmware_plant import FirmwarePlant
+
+
+def imu_noise(cfg: Config) -> tuple[Vec3, Vec3] | None:
+    """(gyro rad/s, accel m/s^2) std per axis of ``plant.delays`` for the IMU a server feeds the
+    firmware; None when both are zero (the server keeps its own default)."""
+    d = cfg.plant.delays
+    g, a = tuple(d.gyro_noise), tuple(d.accel_noise)
+    if not any(x > 0.0 for x in g + a):
+        return None
+    return g, a  # type: ignore[return-value]
+
+
+def mocap_publisher(cfg: Config, out: Callable[[str], None] | None) -> MocapPublisher:
+    """The servers' mocap: ``sim_vehicle.mocap`` under ``plant.delays`` (emitter_config)."""
+    mc, note = emitter_config(cfg)
+    if note is not None and out is not None:
+        out(f"warning: {note}")
+    fc = cfg.sim_vehicle.firmware
+    return MocapPublisher(mc, cfg.sim_vehicle.seed, fc.companion_lockstep, fc.companion_timeout_s)
 
 
 def _seq_at_least(a: int, b: int) -> bool:

@@ -21,8 +21,9 @@ from typing import Any
 
 from companion.config import Config
 from companion.mocap.receiver import parse_hostport
+from companion.model.sensing import Normals, sub_seed
 
-from .firmware_common import MocapPublisher
+from .firmware_common import imu_noise, mocap_publisher
 from .firmware_plant import FirmwarePlant, PlantFactory
 from .sitl_json import (
     FrameLockstep,
@@ -53,9 +54,10 @@ class ArduPilotJsonServer:
         self.addr = parse_hostport(listen or self.ac.listen)
         self.fp = FirmwarePlant(cfg, plant_factory, fc.stand_release)
         self.lock = FrameLockstep()
-        self.mocap = MocapPublisher(
-            sv.mocap, sv.seed, fc.companion_lockstep, fc.companion_timeout_s
-        )
+        self.mocap = mocap_publisher(cfg, out)
+        # plant.delays' IMU noise on the JSON imu (SITL adds its own SIM_GYR*_RND on top).
+        self.noise = imu_noise(cfg)
+        self._normals = Normals(sub_seed(sv.seed, "json-imu"))
         self._out = out
         self._sock: socket.socket | None = None
         self._stop = threading.Event()
@@ -147,8 +149,14 @@ class ArduPilotJsonServer:
             self._report_plant()
             self.mocap.publish(self.fp)
         fp = self.fp
+        gyro, acc = fp.rates, fp.accel_body
+        if self.noise is not None:
+            (sg, sa), n = self.noise, self._normals
+            zg, za = n.three(), n.three()
+            gyro = (gyro[0] + sg[0] * zg[0], gyro[1] + sg[1] * zg[1], gyro[2] + sg[2] * zg[2])
+            acc = (acc[0] + sa[0] * za[0], acc[1] + sa[1] * za[1], acc[2] + sa[2] * za[2])
         try:
-            return encode_state(fp.t, fp.rates, fp.accel_body, fp.p_Q, fp.v_Q, fp.att)
+            return encode_state(fp.t, gyro, acc, fp.p_Q, fp.v_Q, fp.att)
         except ValueError as exc:
             self.bad_state += 1
             self._event(f"state not sent: {exc}")

@@ -26,7 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.config import Config
 
-from .firmware_common import MocapPublisher
+from .firmware_common import imu_noise, mocap_publisher
 from .firmware_plant import FirmwarePlant, PlantFactory
 from .sitl_hil import (
     HilLockstep,
@@ -71,13 +71,14 @@ class PX4SimServer:
         self.speed = sv.speed
         self.addr = (self.pc.host, port if port is not None else self.pc.port + self.pc.instance)
         self.fp = FirmwarePlant(cfg, plant_factory, fc.stand_release)
-        self.mocap = MocapPublisher(
-            sv.mocap, sv.seed, fc.companion_lockstep, fc.companion_timeout_s
-        )
+        self.mocap = mocap_publisher(cfg, out)
         pc = self.pc
+        # plant.delays' IMU noise when set (e.g. the px4-sih preset: SIH's own levels), else
+        # this server's defaults.
+        noise = imu_noise(cfg)
         self.model = SensorModel(
-            accel_noise=pc.accel_noise,
-            gyro_noise=pc.gyro_noise,
+            accel_noise=pc.accel_noise if noise is None else noise[1],
+            gyro_noise=pc.gyro_noise if noise is None else noise[0],
             mag_noise=pc.mag_noise,
             baro_noise=pc.baro_noise,
             mag_field_ned=pc.mag_field_ned,

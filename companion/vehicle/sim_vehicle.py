@@ -1,5 +1,10 @@
 """Simulated MAVLink vehicle: the slung-load truth plant behind a PX4- or ArduPilot-like wire face.
 
+plant.delays (companion/model/sensing.py): ATTITUDE_QUATERNION / ATTITUDE report the estimate
+(the airframe's attitude-estimate noise) as it was ``attitude_delay_s`` ago, a SET_ATTITUDE_TARGET
+acts ``setpoint_delay_s`` after it arrives, and the mocap emitter has ``mocap_latency_s`` (and
+``mocap_rate_hz`` when set; the deprecated ``sim_vehicle.mocap.latency_s`` adds to it).
+
 On the wire (component 1, MAVLink 2): HEARTBEAT at 1 Hz and after each state change, telemetry
 as each firmware streams it by default, changed per message by MAV_CMD_SET_MESSAGE_INTERVAL
 (ACCEPTED; FAILED for a message it cannot stream; ArduPilot rounds the interval to whole ms):
@@ -49,6 +54,7 @@ import asyncio
 import math
 import struct
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -61,9 +67,10 @@ from companion.mavlink.events import FAILSAFE_ACTIONS, encode_event
 from companion.mavlink.streams import MAV_CMD_SET_MESSAGE_INTERVAL, MESSAGE_IDS
 from companion.model.airframe import Airframe
 from companion.model.inner_loop.base import AttitudeTarget
+from companion.model.sensing import DelayLine
 from companion.types import Quat, Vec3
 
-from .emitter import MocapEmitter
+from .emitter import MocapEmitter, emitter_config
 from .hold import PositionHold
 
 MAV_TYPE_QUADROTOR = 2
@@ -169,7 +176,19 @@ class SimVehicle:
             signing_key=key,
             clock=clock,
         )
-        self.emitter = MocapEmitter(sv.mocap, seed=sv.seed)
+        # plant.delays (companion/model/sensing.py): the mocap latency / rate of the emitter, the
+        # attitude telemetry's delay (the estimate's noise is the airframe's), the set points'
+        # transport delay.
+        mocap_cfg, note = emitter_config(cfg)
+        if note is not None and out is not None:
+            out(f"warning: {note}")
+        self.emitter = MocapEmitter(mocap_cfg, seed=sv.seed)
+        dl = pc.delays
+        self._att_line: DelayLine[Quat] | None = (
+            DelayLine(dl.attitude_delay_s) if dl.attitude_delay_s > 0.0 else None
+        )
+        self.sp_delay = dl.setpoint_delay_s
+        self._sp_queue: deque[tuple[float, Any]] = deque()
         # Set point state (sim times).
         self.sp_q: Quat = (1.0, 0.0, 0.0, 0.0)
         self.sp_thrust = 0.0  # normalised
@@ -304,6 +323,9 @@ class SimVehicle:
     def step(self, dt: float) -> None:
         """One truth step: autopilot logic, plant, floor, then whatever telemetry is due."""
         t = self.t
+        q_sp = self._sp_queue
+        while q_sp and q_sp[0][0] <= t + 1e-9:  # set points whose transport delay has passed
+            self._on_attitude_target(q_sp.popleft()[1])
         self._supervise(t)
         target = self._target(t)
         if target is not None:
@@ -313,6 +335,8 @@ class SimVehicle:
             self.airframe.step_force(d, T, dt, self.yaw)
         self._floor()
         t = self.t
+        if self._att_line is not None:
+            self._att_line.offer(t, self.airframe.attitude_estimate(self.yaw))
         if self.emitter.due(t):
             p = self.plant
             self.emitter.capture(t, p.p_Q, self.attitude(), p.v_Q, p.p_L, p.v_L)
@@ -322,6 +346,15 @@ class SimVehicle:
 
     def attitude(self) -> Quat:
         return self.plant.attitude(self.yaw)
+
+    def telemetry_attitude(self) -> Quat:
+        """The attitude the autopilot reports now: its estimate (plant.delays noise),
+        ``plant.delays.attitude_delay_s`` old."""
+        line = self._att_line
+        if line is None:
+            return self.airframe.attitude_estimate(self.yaw)
+        q = line.get(self.t)
+        return q if q is not None else (line.oldest() or self.attitude())
 
     def in_companion_mode(self) -> bool:
         return modes.is_companion_mode(self.ap, self.mode)
@@ -543,7 +576,7 @@ class SimVehicle:
     def _send_stream(self, name: str, t: float, ms: int) -> None:
         mav, send = self.endpoint.mav, self.endpoint.send
         if name in ("ATTITUDE_QUATERNION", "ATTITUDE"):
-            q = self.attitude()
+            q = self.telemetry_attitude()
             rates = (0.0, 0.0, 0.0)
             last = self._last_att.get(name)
             if self.airframe.rigid:
@@ -612,7 +645,10 @@ class SimVehicle:
     def _on_message(self, m: Any, t_wall: float) -> None:
         mtype = m.get_type()
         if mtype == "SET_ATTITUDE_TARGET":
-            self._on_attitude_target(m)
+            if self.sp_delay > 0.0:
+                self._sp_queue.append((self.t + self.sp_delay, m))
+            else:
+                self._on_attitude_target(m)
         elif mtype == "COMMAND_LONG":
             if self._for_me(m.target_system, m.target_component):
                 self._on_command_long(m)

@@ -86,8 +86,8 @@ def geodetic_to_ned(
 class SensorModel:
     """Noise (1 sigma, white) and the environment the sensors see."""
 
-    accel_noise: float = 0.05  # m/s^2
-    gyro_noise: float = 0.003  # rad/s
+    accel_noise: float | Vec3 = 0.05  # m/s^2, or per axis (FRD)
+    gyro_noise: float | Vec3 = 0.003  # rad/s, or per axis (FRD)
     mag_noise: float = 0.002  # gauss
     baro_noise: float = 0.005  # hPa (~4 cm)
     mag_field_ned: Vec3 = (0.2152, 0.0124, 0.4323)  # gauss
@@ -113,6 +113,10 @@ def time_usec(t: float) -> int:
     return int(round(t * 1e6))
 
 
+def _per_axis(s: float | Vec3) -> Vec3:
+    return (s, s, s) if isinstance(s, (int, float)) else (s[0], s[1], s[2])
+
+
 def hil_sensor_fields(
     truth: Truth, model: SensorModel, rng: random.Random, mag: bool, baro: bool
 ) -> dict[str, float | int]:
@@ -120,15 +124,15 @@ def hil_sensor_fields(
     due (their ``fields_updated`` bits set only then)."""
     g = rng.gauss
     a, w = truth.accel_body, truth.rates
-    sa, sw = model.accel_noise, model.gyro_noise
+    sa, sw = _per_axis(model.accel_noise), _per_axis(model.gyro_noise)
     fields: dict[str, float | int] = {
         "time_usec": time_usec(truth.t),
-        "xacc": a[0] + g(0.0, sa),
-        "yacc": a[1] + g(0.0, sa),
-        "zacc": a[2] + g(0.0, sa),
-        "xgyro": w[0] + g(0.0, sw),
-        "ygyro": w[1] + g(0.0, sw),
-        "zgyro": w[2] + g(0.0, sw),
+        "xacc": a[0] + g(0.0, sa[0]),
+        "yacc": a[1] + g(0.0, sa[1]),
+        "zacc": a[2] + g(0.0, sa[2]),
+        "xgyro": w[0] + g(0.0, sw[0]),
+        "ygyro": w[1] + g(0.0, sw[1]),
+        "zgyro": w[2] + g(0.0, sw[2]),
         "xmag": 0.0,
         "ymag": 0.0,
         "zmag": 0.0,
