@@ -49,3 +49,37 @@ def test_chatter_at_other_rates_after_and_gaps():
     m.add(math.nan, (1.0, 0.0, 0.0, 0.0))
     assert m.n == 0
     assert roll_pitch(quat_from_euler(0.1, -0.2, 2.0)) == pytest.approx((0.1, -0.2))
+
+
+def test_flight_log_summary_reports_the_chatter_of_engaged_sent_set_points(tmp_path):
+    from companion.runtime.flightlog import CycleRecord, FlightLog, summary_line
+
+    log = FlightLog(tmp_path / "f.csv")
+    for k in range(2000):
+        t = k * 0.01
+        engaged = 2.0 <= t < 18.0
+        amp = 3.0 if engaged else 20.0  # what is not engaged must not count
+        roll = math.radians(amp) * math.sin(2.0 * math.pi * 5.0 * t)
+        log.write(
+            CycleRecord(
+                t,
+                "ENGAGED" if engaged else "HOLD",
+                "OK",
+                "offboard",
+                True,
+                sp_q=quat_from_euler(roll, 0.0, 0.0),
+                sent=engaged or k % 2 == 0,
+            )
+        )
+    log.close()
+    s = log.summary()
+    assert s["chatter_roll_deg"] == pytest.approx(3.0 / math.sqrt(2.0), rel=0.02)
+    assert s["chatter_pitch_deg"] < 0.01 and s["chatter_deg"] == s["chatter_roll_deg"]
+    assert "chatter (roll/pitch > 2 Hz) 2.1/0.0 deg" in summary_line({**s, "result": "DONE"})
+    empty = FlightLog(None).summary()
+    assert empty["chatter_deg"] is None and "chatter (roll/pitch > 2 Hz) n/a" in summary_line(empty)
+    # companion demo reads the same measure back from the log (its steady window: t >= 5 s).
+    from companion.commands.demo import steady_chatter
+
+    c = steady_chatter(tmp_path / "f.csv")
+    assert c["roll_deg"] == pytest.approx(3.0 / math.sqrt(2.0), rel=0.03)

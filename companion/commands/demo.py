@@ -93,6 +93,28 @@ def steady_rmse(log: Path, after: float = 5.0) -> tuple[float | None, float | No
     return (math.sqrt(se / n) if n else None, math.sqrt(se_s / n_s) if n_s else None)
 
 
+def steady_chatter(log: Path, after: float = 5.0) -> dict[str, float]:
+    """Set-point chatter (companion/sim/chatter.py) of the sent set points from ``after`` s
+    after engagement on: the steady window of :func:`steady_rmse`, as ``companion sim`` takes it."""
+    from companion.sim.chatter import setpoint_chatter
+
+    ts: list[float] = []
+    qs: list[tuple[float, float, float, float]] = []
+    with log.open(newline="") as fh:
+        for row in csv.DictReader(fh):
+            if row.get("phase") != "ENGAGED" or row.get("sent") != "1":
+                continue
+            try:
+                q = tuple(float(row[f"sp_q{a}"]) for a in "wxyz")
+                ts.append(float(row["t"]))
+            except (KeyError, ValueError):
+                continue
+            qs.append(q)  # type: ignore[arg-type]
+    if not ts:
+        return {"roll_deg": math.nan, "pitch_deg": math.nan, "max_deg": math.nan}
+    return setpoint_chatter(ts, qs, after=ts[0] + after)
+
+
 def _stop(proc: subprocess.Popen, timeout: float = 5.0) -> None:
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
@@ -222,6 +244,11 @@ def main(args: argparse.Namespace) -> int:
     vline = next((ln for ln in reversed(v_out.splitlines()) if ln.startswith("vehicle: t=")), "")
     vstats = {k: v for k, v in re.findall(r"(\w+)=(\S+)", vline)}
     full, steady = steady_rmse(log) if log.exists() else (None, None)
+    ch = steady_chatter(log) if log.exists() else {}
+
+    def finite(x: float | None) -> float | None:
+        return x if x is not None and math.isfinite(x) else None
+
     result: dict[str, Any] = {
         "autopilot": args.autopilot,
         "result": summary.get("result", "FAILED"),
@@ -229,6 +256,10 @@ def main(args: argparse.Namespace) -> int:
         or next(iter((r_err or "").strip().splitlines()[-1:]), "no summary"),
         "rmse_m": full,
         "rmse_steady_m": steady,
+        # rms of the sent roll / pitch above 2 Hz for t >= 5 s (as companion sim reports it)
+        "chatter_roll_deg": finite(ch.get("roll_deg")),
+        "chatter_pitch_deg": finite(ch.get("pitch_deg")),
+        "chatter_deg": finite(ch.get("max_deg")),
         "aborts": summary.get("aborts"),
         "abort_check": summary.get("abort_check"),
         "mocap_drops": summary.get("mocap_drops"),
@@ -266,9 +297,12 @@ def main(args: argparse.Namespace) -> int:
         print(json.dumps(result))
     else:
         f = lambda x: "n/a" if x is None else f"{x:.3f} m"  # noqa: E731
+        cr, cp = result["chatter_roll_deg"], result["chatter_pitch_deg"]
+        chatter = "n/a" if cr is None or cp is None else f"{cr:.1f}/{cp:.1f} deg"
         print(
             f"demo: {result['result']} ({result['reason']}); RMSE {f(full)} over the flight, "
-            f"{f(steady)} for t >= 5 s; aborts {result['aborts']}, mocap drops "
+            f"{f(steady)} for t >= 5 s; set-point chatter (roll/pitch > 2 Hz) {chatter}; "
+            f"aborts {result['aborts']}, mocap drops "
             f"{result['mocap_drops']}, late cycles {result['late_cycles']}, vehicle overruns "
             f"{result['vehicle_overruns']}, floor events {result['floor_events']}"
         )

@@ -4,6 +4,8 @@ CSV with a header row and flat numeric columns (vectors split into ``_x/_y/_z``)
 (``pd.read_csv``) and PlotJuggler's CSV loader take it as is; ``t`` (s since the start, monotonic)
 is the time axis. Empty cells mean "not available" (NaN for pandas). Rows go through a large
 write buffer: nothing is flushed per row on the hot path, only when the buffer fills and at close.
+The summary includes the set-point chatter while engaged (rms of the sent roll / pitch above 2 Hz,
+companion/sim/chatter.py: the same measure as ``companion sim`` and ``companion demo``).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from companion.sim.chatter import ChatterMeter
 from companion.types import Quat, Vec3
 
 V3 = ("x", "y", "z")
@@ -212,6 +215,8 @@ class FlightLog:
         self._err_n = 0
         self._err_max = 0.0
         self._latency = LatencyHistogram()
+        # rms of the sent roll / pitch above 2 Hz while engaged (companion/sim/chatter.py).
+        self._chatter = ChatterMeter()
 
     def write(self, r: CycleRecord) -> None:
         if self.t_first is None:
@@ -222,6 +227,8 @@ class FlightLog:
         self.late += r.late
         if r.phase == "ENGAGED":
             self.engaged_rows += 1
+            if r.sent and r.sp_q is not None:
+                self._chatter.add(r.t, r.sp_q)
             if r.e_p is not None:
                 e2 = r.e_p[0] ** 2 + r.e_p[1] ** 2 + r.e_p[2] ** 2
                 if math.isfinite(e2):
@@ -243,6 +250,7 @@ class FlightLog:
         """Run statistics; ``extra`` (drops, aborts, final state, ...) is merged in."""
         dur = 0.0 if self.t_first is None or self.t_last is None else self.t_last - self.t_first
         rmse = math.sqrt(self._se / self._err_n) if self._err_n else math.nan
+        ch = self._chatter.rms_deg()
         out: dict[str, Any] = {
             "duration_s": round(dur, 3),
             "cycles": self.rows,
@@ -253,6 +261,9 @@ class FlightLog:
             "max_err_m": round(self._err_max, 4) if self._err_n else None,
             "latency_p50_ms": _round(self._latency.percentile(50)),
             "latency_p99_ms": _round(self._latency.percentile(99)),
+            "chatter_roll_deg": _round(ch[0]),
+            "chatter_pitch_deg": _round(ch[1]),
+            "chatter_deg": _round(max(ch)) if self._chatter.n else None,
             "log": str(self.path) if self.path is not None else None,
         }
         out.update(extra)
@@ -266,9 +277,14 @@ def _round(x: float) -> float | None:
 def summary_line(s: dict[str, Any]) -> str:
     """The one-line summary printed at exit."""
     rmse = "n/a" if s.get("rmse_m") is None else f"{s['rmse_m']:.3f} m"
+    ch = s.get("chatter_deg")
+    chatter = (
+        "n/a" if ch is None else f"{s['chatter_roll_deg']:.1f}/{s['chatter_pitch_deg']:.1f} deg"
+    )
     return (
         f"summary: {s.get('result', '?')} after {s['duration_s']:.1f} s"
         f" ({s.get('reason', '')}); cycles {s['cycles']}, sent {s['sent']},"
-        f" late {s['late_cycles']}, rmse {rmse}, mocap drops {s.get('mocap_drops', 0)},"
+        f" late {s['late_cycles']}, rmse {rmse}, set-point chatter (roll/pitch > 2 Hz)"
+        f" {chatter}, mocap drops {s.get('mocap_drops', 0)},"
         f" holds {s.get('holds', 0)}, aborts {s.get('aborts', 0)}; log {s.get('log')}"
     )
