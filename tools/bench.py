@@ -8,7 +8,8 @@
    against the same simulation driven by a trivial PD controller (the plant's own cost).
 
 3. Plant step at 1 kHz with the load: the rigid-body plant (and with each autopilot inner loop in
-   front of it) against the reduced RK4 plant, same run (``--plants`` runs only this section).
+   front of it, on ideal sensors and, for PX4, with the px4-sih preset's IMU noise of
+   plant.delays) against the reduced RK4 plant, same run (``--plants`` runs only this section).
 
 4. ``--latency`` (alone): mocap datagram -> SET_ATTITUDE_TARGET latency of ``companion run`` at
    100 and 500 Hz beside MAVSDK's ``offboard.set_attitude``, same run (tools/bench_latency.py).
@@ -252,8 +253,15 @@ def plant_section(steps: int = 20000) -> dict[str, dict]:
         rig.step(m, 0.001)
         ts.append((time.perf_counter() - t0) * 1e6)
     out["rigid body"] = stats(ts)
-    for il, preset in (("px4", "px4-sih"), ("ardupilot", "ardupilot-quad")):
-        c = load_config(None, [f"plant.inner_loop={il}"], vehicle_preset=preset).config
+    # The inner loops on ideal sensors, then (px4) with the preset's plant.delays IMU noise
+    # (companion/model/sensing.py: gyro white noise + attitude-estimate error every step).
+    quiet = ["plant.delays.gyro_noise=[0,0,0]", "plant.delays.attitude_noise_deg=0"]
+    for il, preset, extra, label in (
+        ("px4", "px4-sih", quiet, "px4 inner loop"),
+        ("ardupilot", "ardupilot-quad", quiet, "ardupilot inner loop"),
+        ("px4", "px4-sih", [], "px4 + IMU noise"),
+    ):
+        c = load_config(None, [f"plant.inner_loop={il}", *extra], vehicle_preset=preset).config
         af = Airframe(c, personality=il)
         af.reset((0.0, 0.0, -1.0))
         ts = []
@@ -262,7 +270,7 @@ def plant_section(steps: int = 20000) -> dict[str, dict]:
             t0 = time.perf_counter()
             af.step(tgt, 0.001)
             ts.append((time.perf_counter() - t0) * 1e6)
-        out[f"rigid body + {il} inner loop"] = stats(ts)
+        out[f"rigid body + {label}"] = stats(ts)
     base = out["reduced (RK4)"]["median_us"]
     for v in out.values():
         v["ratio_vs_reduced"] = v["median_us"] / base
