@@ -69,7 +69,7 @@ def vehicle_document(res: Any, cfg: Any, log: str, ap_log: str | None) -> dict[s
             "samples": f.samples,
             "excitation_std": _r(f.excitation),
         }
-        for f in [*res.attitude.values(), res.thrust]
+        for f in [*res.attitude.values(), *res.via_mocap.values(), res.thrust]
         if f is not None
     }
     for f in res.mocap.values():
@@ -137,6 +137,7 @@ def report_lines(res: Any) -> list[str]:
     out = [f"{res.duration_s:.1f} s of engaged flight at {1e3 * res.sample_s:.1f} ms"]
     out += [f.line() for f in res.attitude.values()]
     out += [f.line() for f in res.mocap.values()]
+    out += [f.line() for f in res.via_mocap.values()]
     if res.thrust is not None:
         out.append(res.thrust.line())
     slope = (

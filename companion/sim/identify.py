@@ -175,6 +175,7 @@ class IdentifyResult:
     duration_s: float
     attitude: dict[str, AxisFit]  # roll, pitch, yaw against the telemetry (or autopilot log)
     mocap: dict[str, LagFit]  # roll, pitch: the mocap thrust tilt against the telemetry
+    via_mocap: dict[str, AxisFit]  # roll, pitch: set point -> mocap tilt (a noisy telemetry)
     thrust: AxisFit | None
     inner: dict[str, tuple[float, float]]  # axis -> (bandwidth, delay) for plant.identified
     hover_throttle: float
@@ -544,6 +545,17 @@ def identify_flight(
     drag_coef = float(np.mean([abs(f.extra_coef) for f in dragf.values()]))
     mocap: dict[str, LagFit] = dragf if drag_coef > MIN_DRAG_DEG_PER_MS else plain
 
+    # 2b. When the reported attitude is too noisy for a clean fit (an EKF's error of a degree or
+    # two against 4 deg doublets), the set point against the mocap tilt (same band-pass) gives
+    # the loop instead: its delay then includes the mocap latency.
+    via_mocap: dict[str, AxisFit] = {}
+    if any(att[a].r2 < MIN_R2_WRITE for a in RP):
+        sp_bp = _highpass(_lowpass(s.sp_euler[:, :2], h, lp), h, hp)
+        for i, ax in enumerate(RP):
+            via_mocap[ax] = fit_first_order_delay(
+                sp_bp[:, i], tilt[:, i], h, ax, "mocap", "deg", scale=deg
+            )
+
     # 3. Thrust: throttle -> the thrust along the body axis (mocap accelerations).
     cos_t = np.cos(s.att_euler[:, 0]) * np.cos(s.att_euler[:, 1])
     m_A = quad_mass + load_mass
@@ -635,6 +647,17 @@ def identify_flight(
             "inner loop the rest (the companion sees the same loop; only a shared clock, the "
             "autopilot log, splits the inner loop from the telemetry delay)"
         )
+    if via_mocap and all(via_mocap[a].r2 >= MIN_R2_WRITE for a in RP) and autopilot is None:
+        att_delay = mocap_latency = 0.0
+        for a in RP:
+            inner[a] = (via_mocap[a].bandwidth_rad_s, via_mocap[a].delay_s)
+        delay_note = (
+            f"the reported attitude is too noisy (roll/pitch R^2 {att['roll'].r2:.2f}/"
+            f"{att['pitch'].r2:.2f}, residual {att['roll'].residual_rms:.2f} deg rms): roll and "
+            "pitch from the set point against the mocap tilt, whose delay holds the mocap "
+            "latency and the set-point transport (written as the inner loop's, delays 0)"
+        )
+        notes.append("attitude: " + delay_note)
     for a in ("roll", "pitch", "yaw"):
         if a in inner or a not in att:
             continue
@@ -669,6 +692,7 @@ def identify_flight(
         duration_s=float(s.t[-1] - s.t[0]),
         attitude=att,
         mocap=mocap,
+        via_mocap=via_mocap,
         thrust=thrust_fit,
         inner=inner,
         hover_throttle=hover_throttle,
