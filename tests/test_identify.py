@@ -48,8 +48,20 @@ M_A = 1.05
 TRUE_HOVER = M_A * 9.81 / FULL_THRUST
 
 
+# plant.delays of the known flights: a 10 ms mocap latency (one frame per control cycle), an
+# ideal telemetry and set-point path, no IMU noise (the presets' defaults are overridden).
+MOCAP_LATENCY = 0.010
+IDEAL = [
+    "plant.delays.mocap_latency_s=0", "plant.delays.mocap_rate_hz=null",
+    "plant.delays.attitude_delay_s=0", "plant.delays.attitude_rate_hz=null",
+    "plant.delays.setpoint_delay_s=0", "plant.delays.attitude_noise_deg=0",
+    "plant.delays.gyro_noise=[0,0,0]", "plant.delays.accel_noise=[0,0,0]",
+]  # fmt: skip
+
+
 def _known_sets() -> list[str]:
-    out = ["controller.type=quad", "plant.inner_loop=identified"]
+    out = ["controller.type=quad", "plant.inner_loop=identified", *IDEAL]
+    out.append(f"plant.delays.mocap_latency_s={MOCAP_LATENCY}")
     for ax, (bw, d) in KNOWN.items():
         out += [f"plant.identified.{ax}.bandwidth_rad_s={bw}", f"plant.identified.{ax}.delay_s={d}"]
     return out + [
@@ -181,28 +193,10 @@ def test_identify_recovers_the_known_parameters(known_log: Path) -> None:
     assert res.thrust_slope_ratio == pytest.approx(1.0, abs=0.05)  # linear: no curvature
     assert res.cable_length_m == pytest.approx(CABLE, rel=0.01)
     assert res.cable_spread_m < 0.01
-    # No delay in this loop: the mocap tilt and the telemetry agree to the lag's resolution.
-    assert res.mocap_latency_s == 0.0 and res.attitude_delay_s == 0.0
-    assert all(abs(f.lag_s) < 0.003 for f in res.mocap.values())
-
-
-def test_identify_finds_a_mocap_latency(known_log: Path) -> None:
-    """The known flight's mocap columns made 20 ms late (what a mocap latency does to the log;
-    the closed loop flew without it): identify gives 20 ms to mocap, +-3 ms (the lag fit's
-    accuracy at 0.5 mm of mocap noise), and leaves the inner loop as it was."""
-    data = read_flightlog(known_log)
-    t = data.t
-    for b in ("p_Q", "p_L"):
-        for a in "xyz":
-            c = f"{b}_{a}"
-            data.num[c] = np.interp(t - 0.020, t, data.num[c])
-    res = identify_flight(data, 1.0, 0.05)
-    assert res.mocap_latency_s == pytest.approx(0.020, abs=0.003)
+    # The mocap tilt lags the reported attitude by the mocap latency (+-3 ms: the lag fit's
+    # accuracy at 0.5 mm of mocap noise), which goes to plant.delays, not to the inner loop.
+    assert res.mocap_latency_s == pytest.approx(MOCAP_LATENCY, abs=0.003)
     assert res.attitude_delay_s == 0.0
-    for ax in ("roll", "pitch"):
-        assert res.inner[ax][1] == pytest.approx(KNOWN[ax][1], rel=0.10)
-    # the thrust is seen through mocap: its delay net of the latency
-    assert abs(res.inner["thrust"][1] - KNOWN["thrust"][1]) < 0.005
 
 
 DF_HEAD = b"\xa3\x95"
@@ -239,7 +233,8 @@ def test_identify_with_the_autopilot_log_splits_the_telemetry_delay(
 ) -> None:
     """The known flight with its reported attitude made 10 ms late (a telemetry delay), and the
     autopilot's own DataFlash log of set point and attitude on its boot clock: the inner loop
-    comes from the autopilot's log, the 10 ms goes to the telemetry, none to mocap."""
+    comes from the autopilot's log, the 10 ms goes to the telemetry and the flight's 10 ms mocap
+    latency to mocap."""
     from companion.runtime.aplog import euler_deg
 
     data = read_flightlog(known_log)
@@ -274,7 +269,7 @@ def test_identify_with_the_autopilot_log_splits_the_telemetry_delay(
         assert ident[ax]["bandwidth_rad_s"] == pytest.approx(bw, rel=0.10)
         assert ident[ax]["delay_s"] == pytest.approx(d, rel=0.10)
     assert delays["attitude_delay_s"] == pytest.approx(0.010, rel=0.10)
-    assert delays["mocap_latency_s"] < 0.003
+    assert delays["mocap_latency_s"] == pytest.approx(MOCAP_LATENCY, abs=0.003)
     assert doc["identify"]["autopilot_log"].endswith("ap.bin")
 
 
@@ -332,7 +327,7 @@ def test_identify_refuses_a_flight_without_excitation(tmp_path: Path) -> None:
     the inner loop enough to fit it. (With 0.5 mm mocap noise the quad baseline's set point
     chatters by 1.3 deg rms, which is excitation enough.)"""
     sets = ["controller.type=quad", "scenario.identify.enabled=false", "scenario.duration=10",
-            "sim.mocap_noise_m=0", "scenario.disturbances=false"]  # fmt: skip
+            "sim.mocap_noise_m=0", "scenario.disturbances=false", *IDEAL]  # fmt: skip
     log = _fly(tmp_path, "hold", "px4_mocap", "px4-sih", sets, "identify")
     with pytest.raises(IdentifyError, match="too little excitation on roll"):
         identify_flight(read_flightlog(log), 1.0, 0.05)
@@ -377,7 +372,8 @@ def test_identify_sees_a_curved_thrust(tmp_path: Path) -> None:
     and the doublets' slope 1.39 x the line through zero (e = 0.5)."""
     from companion.sim.identify import thrust_expo_of
 
-    sets = ["controller.type=quad", "plant.inner_loop=px4", "plant.rigid_body.thrust_expo=0.5"]
+    sets = ["controller.type=quad", "plant.inner_loop=px4", "plant.rigid_body.thrust_expo=0.5",
+            *IDEAL]  # fmt: skip
     log = _fly(tmp_path, "expo", "px4_mocap", "px4-sih", sets, "identify")
     res = identify_flight(read_flightlog(log), 1.0, 0.05)
     u = (-1.0 + math.sqrt(1.0 + 4.0 * 10.3005 / 10.0)) / 2.0
@@ -387,6 +383,25 @@ def test_identify_sees_a_curved_thrust(tmp_path: Path) -> None:
         0.5, abs=0.05
     )
     assert any("not linear in the throttle" in n for n in res.notes)
+
+
+def test_identify_through_the_presets_delays_and_estimator_noise(tmp_path: Path) -> None:
+    """px4-sih's plant.delays as the preset sets them (mocap 8 ms at 120 Hz, telemetry 50 Hz +
+    4 ms, set point 4 ms, EKF attitude error 1.5 deg rms, IMU noise) and px4_mocap's own
+    set-point lead: the reported attitude is too noisy to fit against 4 deg doublets (R^2 ~0.6),
+    so roll and pitch come from the mocap tilt. Bandwidths within 10 %; the delay is what the
+    loop sees through mocap: the inner loop's plus the set-point and mocap paths (8-25 ms)."""
+    sets = [x for x in _known_sets() if not x.startswith("plant.delays")]
+    log = _fly(tmp_path, "preset", "px4_mocap", "px4-sih", sets, "identify")
+    res = identify_flight(read_flightlog(log), 1.0, 0.05)
+    assert set(res.via_mocap) == {"roll", "pitch"}
+    assert any("too noisy" in n for n in res.notes)
+    for ax in ("roll", "pitch"):
+        bw, d = KNOWN[ax]
+        assert res.via_mocap[ax].r2 > 0.95
+        assert res.inner[ax][0] == pytest.approx(bw, rel=0.10), ax
+        assert d + 0.008 <= res.inner[ax][1] <= d + 0.025, ax
+    assert res.hover_throttle == pytest.approx(TRUE_HOVER, rel=0.01)
 
 
 # ---------------------------------------------------- the firmware models' equivalent loop
@@ -400,7 +415,7 @@ def test_identify_gives_the_firmware_models_equivalent_loop(
     """The PX4 and ArduPilot inner-loop models are not first order + delay; identify reports
     the equivalent one (roll/pitch R^2 >= 0.99) and the hover throttle the vehicle really has."""
     log = _fly(tmp_path, inner, config, preset,
-               ["controller.type=quad", f"plant.inner_loop={inner}"], "identify")  # fmt: skip
+               ["controller.type=quad", f"plant.inner_loop={inner}", *IDEAL], "identify")  # fmt: skip
     cfg = load_config(config, vehicle_preset=preset).config
     res = identify_flight(read_flightlog(log), cfg.vehicle.quad_mass, cfg.vehicle.load_mass)
     for ax in ("roll", "pitch"):
