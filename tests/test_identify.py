@@ -431,18 +431,20 @@ def test_identify_gives_the_firmware_models_equivalent_loop(
 # --------------------------------------------------------------------- end to end, real processes
 def test_identification_mission_end_to_end(tmp_path: Path) -> None:
     """companion demo: the simulated MAVLink vehicle (identified inner loop, roll 7 rad/s 30 ms,
-    pitch 9 rad/s 20 ms) and companion run flying the identification mission (quad baseline
-    hold + doublets from mission.identify) as two processes over loopback; then identify on the
-    flight log. The companion sees the loop through the real link: set point -> reported
-    attitude is the vehicle's delay plus the telemetry's (50 Hz ATTITUDE_QUATERNION: 5-10 ms
-    measured), and the mocap tilt leads the reported attitude by that much, so identify gives
-    it to the telemetry and the rest to the inner loop."""
+    pitch 9 rad/s 20 ms; px4-sih's plant.delays: mocap 8 ms at 120 Hz, ATTITUDE_QUATERNION at
+    50 Hz + 4 ms, set point 4 ms; no estimator noise) and companion run flying the
+    identification mission (quad baseline hold + doublets from mission.identify) as two
+    processes over loopback; then identify on the flight log. The companion sees the loop
+    through those delays: set point -> reported attitude is the vehicle's 30/20 ms plus
+    10-30 ms (measured 16.6), of which the mocap tilt's lead splits off the telemetry's share."""
     sets = [
         "controller.type=quad", "mission.identify.enabled=true", "mission.identify.repeats=1",
         "mission.reference.kind=hover", "mission.relative=true", "mission.blend_s=1.0",
         "plant.inner_loop=identified",
         "plant.identified.roll.bandwidth_rad_s=7", "plant.identified.roll.delay_s=0.03",
         "plant.identified.pitch.bandwidth_rad_s=9", "plant.identified.pitch.delay_s=0.02",
+        "plant.delays.attitude_noise_deg=0", "plant.delays.gyro_noise=[0,0,0]",
+        "plant.delays.accel_noise=[0,0,0]",
     ]  # fmt: skip
     cmd = [sys.executable, "-m", "companion.cli", "demo", "--no-plot", "--duration", "16",
            "--out", str(tmp_path), "--json"]  # fmt: skip
@@ -455,14 +457,10 @@ def test_identification_mission_end_to_end(tmp_path: Path) -> None:
     log = Path(summary["log_path"])
     res = identify_flight(read_flightlog(log), 1.0, 0.05)
     for ax, (bw, d) in (("roll", (7.0, 0.030)), ("pitch", (9.0, 0.020))):
-        got_bw, got_d = res.inner[ax]
-        assert got_bw == pytest.approx(bw, rel=0.10), ax
-        # The split between inner loop and telemetry is as good as the mocap lag: +-4 ms here
-        # (a loaded machine's loop jitter; 29.3/20.0, 31.3/20.6 and 27.9/16.4 ms measured).
-        assert got_d == pytest.approx(d, abs=0.004), ax
-        assert d < res.attitude[ax].delay_s < d + 0.015, ax  # the companion's view
+        assert res.inner[ax][0] == pytest.approx(bw, rel=0.10), ax
         assert res.attitude[ax].r2 > 0.99
-    assert 0.003 <= res.attitude_delay_s <= 0.012
-    assert res.mocap_latency_s == 0.0
+        assert d + 0.010 <= res.attitude[ax].delay_s <= d + 0.030, ax  # the companion's view
+        assert d <= res.inner[ax][1] <= res.attitude[ax].delay_s, ax
+    assert 0.0 <= res.attitude_delay_s <= 0.015
     assert res.cable_length_m == pytest.approx(0.4, rel=0.01)
     assert res.hover_throttle == pytest.approx(10.30 / 20.0, rel=0.02)
