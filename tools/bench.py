@@ -260,6 +260,7 @@ def plant_section(steps: int = 20000) -> dict[str, dict]:
         ("px4", "px4-sih", quiet, "px4 inner loop"),
         ("ardupilot", "ardupilot-quad", quiet, "ardupilot inner loop"),
         ("px4", "px4-sih", [], "px4 + IMU noise"),
+        ("identified", "px4-sih", quiet, "identified inner loop"),
     ):
         c = load_config(None, [f"plant.inner_loop={il}", *extra], vehicle_preset=preset).config
         af = Airframe(c, personality=il)
