@@ -197,6 +197,7 @@ def test_identify_recovers_the_known_parameters(known_log: Path) -> None:
     # accuracy at 0.5 mm of mocap noise), which goes to plant.delays, not to the inner loop.
     assert res.mocap_latency_s == pytest.approx(MOCAP_LATENCY, abs=0.003)
     assert res.attitude_delay_s == 0.0
+    assert res.attitude_noise_deg is None  # a clean telemetry: nothing to say about its noise
 
 
 DF_HEAD = b"\xa3\x95"
@@ -396,6 +397,8 @@ def test_identify_through_the_presets_delays_and_estimator_noise(tmp_path: Path)
     res = identify_flight(read_flightlog(log), 1.0, 0.05)
     assert set(res.via_mocap) == {"roll", "pitch"}
     assert any("too noisy" in n for n in res.notes)
+    # what the telemetry fit leaves unexplained is the preset's 1.5 deg estimate error
+    assert res.attitude_noise_deg == pytest.approx(1.5, rel=0.15)
     for ax in ("roll", "pitch"):
         bw, d = KNOWN[ax]
         assert res.via_mocap[ax].r2 > 0.95

@@ -104,6 +104,11 @@ def vehicle_document(res: Any, cfg: Any, log: str, ap_log: str | None) -> dict[s
                 if res.attitude_delay_s > 1e-4
                 else 0.0,
                 "setpoint_delay_s": 0.0,
+                **(
+                    {}
+                    if res.attitude_noise_deg is None
+                    else {"attitude_noise_deg": _r(min(res.attitude_noise_deg, 20.0), 3)}
+                ),
             },
         },
         "thrust_model": {"kind": "linear", "hover_throttle": _r(u_h)},

@@ -182,6 +182,7 @@ class IdentifyResult:
     hover_samples: int
     thrust_slope_ratio: float | None  # local dT/du over T/u at hover: 1 = linear through zero
     mocap_latency_s: float
+    attitude_noise_deg: float | None  # the reported attitude's error, when the mocap path fit
     attitude_delay_s: float
     delay_note: str
     cable_length_m: float
@@ -647,8 +648,11 @@ def identify_flight(
             "inner loop the rest (the companion sees the same loop; only a shared clock, the "
             "autopilot log, splits the inner loop from the telemetry delay)"
         )
+    att_noise: float | None = None
     if via_mocap and all(via_mocap[a].r2 >= MIN_R2_WRITE for a in RP) and autopilot is None:
         att_delay = mocap_latency = 0.0
+        # What the telemetry fit could not explain is the estimate's error (the loop is known).
+        att_noise = float(np.mean([att[a].residual_rms for a in RP]))
         for a in RP:
             inner[a] = (via_mocap[a].bandwidth_rad_s, via_mocap[a].delay_s)
         delay_note = (
@@ -699,6 +703,7 @@ def identify_flight(
         hover_samples=int(hv.sum()),
         thrust_slope_ratio=slope_ratio,
         mocap_latency_s=mocap_latency,
+        attitude_noise_deg=att_noise,
         attitude_delay_s=att_delay,
         delay_note=delay_note,
         cable_length_m=float(p50),
