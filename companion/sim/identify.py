@@ -38,8 +38,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # containers only: this module reads no file
+    from companion.runtime.aplog import AutopilotLog
+    from companion.runtime.logread import FlightLogData
 
 G_DEFAULT = 9.81
 MAX_DELAY_S = 0.25
@@ -421,10 +426,9 @@ class LogSeries:
     att_euler: np.ndarray  # (n, 3) rad
     p_Q: np.ndarray
     p_L: np.ndarray
-    v_Q: np.ndarray
 
 
-def log_series(data, where: str = "flight log") -> LogSeries:  # noqa: ANN001 - FlightLogData
+def log_series(data: FlightLogData, where: str = "flight log") -> LogSeries:
     """The rows where a set point was sent and the attitude and both bodies were measured,
     engaged, resampled on the median period. IdentifyError names what is missing."""
     missing = [c for c in REQUIRED_COLUMNS if c not in data.num]
@@ -436,7 +440,7 @@ def log_series(data, where: str = "flight log") -> LogSeries:  # noqa: ANN001 - 
     sp_q = np.column_stack([data.col(f"sp_q{a}") for a in "wxyz"])
     att_q = np.column_stack([data.col(f"att_q{a}") for a in "wxyz"])
     thr = data.col("sp_thrust")
-    pQ, pL, vQ = data.vec("p_Q"), data.vec("p_L"), data.vec("v_Q")
+    pQ, pL = data.vec("p_Q"), data.vec("p_L")
     ok = np.isfinite(t) & np.isfinite(thr)
     for a in (sp_q, att_q, pQ, pL):
         ok &= np.all(np.isfinite(a), axis=1)
@@ -469,18 +473,15 @@ def log_series(data, where: str = "flight log") -> LogSeries:  # noqa: ANN001 - 
         _resample(ts, _euler(att_q[sel]), tg, hold=False),
         _resample(ts, pQ[sel], tg, hold=False),
         _resample(ts, pL[sel], tg, hold=False),
-        _resample(ts, vQ[sel], tg, hold=False)
-        if np.all(np.isfinite(vQ[sel]))
-        else np.zeros_like(pQ[sel][:1].repeat(tg.size, 0)),
     )
 
 
 def identify_flight(
-    data,  # noqa: ANN001 - FlightLogData
+    data: FlightLogData,
     quad_mass: float,
     load_mass: float,
     gravity: float = G_DEFAULT,
-    autopilot=None,  # noqa: ANN001 - (AutopilotLog, offset_s) or None
+    autopilot: tuple[AutopilotLog, float] | None = None,
     where: str = "flight log",
 ) -> IdentifyResult:
     """All the fits of one flight log (see the module docstring); ``autopilot``: the autopilot's
@@ -720,7 +721,9 @@ def thrust_expo_of(slope_ratio: float, hover_throttle: float) -> float:
     return (r - 1.0) / (r - 1.0 + u * (2.0 - r))
 
 
-def _autopilot_inner(autopilot, h: float) -> tuple[dict[str, tuple[float, float]], str]:  # noqa: ANN001
+def _autopilot_inner(
+    autopilot: tuple[AutopilotLog, float], h: float
+) -> tuple[dict[str, tuple[float, float]], str]:
     """Roll/pitch/yaw of the autopilot's own set point against its own attitude estimate."""
     ap, _offset = autopilot
     t0 = max(ap.t_sp[0], ap.t_att[0])
