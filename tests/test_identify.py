@@ -307,8 +307,8 @@ def test_identify_cli_writes_a_vehicle_file_that_sim_flies(known_log: Path, tmp_
 
 def _identify_cli(log: Path, tmp: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "companion.cli", "identify", str(log), "--out",
-         str(tmp / "v.yaml")],
+        [sys.executable, "-m", "companion.cli", "identify", str(log), "--config", "px4_mocap",
+         "--vehicle-preset", "px4-sih", "--out", str(tmp / "v.yaml")],
         capture_output=True, text=True, env=ENV, timeout=120,
     )  # fmt: skip
 

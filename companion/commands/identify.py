@@ -174,6 +174,14 @@ def main(args: argparse.Namespace) -> int:
     except (ConfigError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if args.config is None and args.vehicle_preset is None:
+        v0 = cfg.vehicle
+        print(
+            f"warning: no --config or --vehicle-preset: the thrust fit and the file use the "
+            f"default masses (vehicle.quad_mass {v0.quad_mass:g} kg, load_mass {v0.load_mass:g} "
+            "kg); give the deployment the flight used",
+            file=sys.stderr,
+        )
     try:
         data = read_flightlog(args.log)
     except LogFormatError as exc:
