@@ -1,0 +1,752 @@
+"""System identification from a flight log (``companion identify``): the inner loop per axis, the
+hover throttle and thrust slope, the mocap and telemetry delays, the cable length.
+
+Models and methods (pure numpy, no I/O):
+
+- **Attitude / thrust response**: first order after a pure delay, ``x_dot = w (u(t - d) - x)``,
+  the model of ``plant.inner_loop: identified``. With the set point held over each log sample of
+  period ``h`` and ``d = (n + f) h``, its exact discretisation is
+
+      x[k+1] = a x[k] + a^(1-f) (1 - a^f) u[k-n-1] + (1 - a^(1-f)) u[k-n],   a = exp(-w h).
+
+  A least-squares fit of that ARX form for each whole delay ``n`` gives a start (``w`` from
+  ``a``, ``f`` from the coefficient of ``u[k-n]``), then a grid of output-error simulations around
+  it (``y = K x(u; w, d) + c``, with gain ``K`` and offset ``c`` solved in closed form per grid
+  point) picks the best ``w`` and ``d``. Output error is unbiased by measurement noise on ``y``.
+- **Two views of the attitude**: the set point against the attitude the autopilot reports
+  (``att_q``) gives the loop as the companion sees it: inner loop + set-point transport +
+  telemetry delay. The tilt of the thrust that mocap shows (the thrust vector is
+  ``m_Q a_Q + m_L a_L - m_A g e3`` of both bodies' accelerations, the cable being internal)
+  against that reported attitude gives ``mocap_latency - attitude_delay``, a pure lag (fitted
+  on a 0.5 ms grid; about +-2 ms at 0.5 mm of mocap noise, so below 3 ms it is taken as 0).
+  The inner loop cannot be split from the telemetry delay without a shared clock, which only
+  the autopilot's own log gives (its set point and attitude on one clock: the inner loop
+  alone; the set-point transport delay is then taken as 0). Without it, the later path holds
+  the difference and the inner loop the rest: the companion sees the same loop either way.
+- **Thrust**: ``T = (m_A g - m_Q a_Qz - m_L a_Lz) / cos(tilt)``, NED; the hover throttle is the
+  mean throttle over the mean thrust times the weight (linear through zero, as both firmwares
+  scale); the doublets' local slope against that line measures the curvature.
+- **Cable length**: the median of ``|p_L - p_Q|`` from mocap, with its spread.
+
+Every fit reports R^2, the residual rms, the number of samples and the excitation it saw (the
+input's standard deviation). The second differences of mocap positions are noisy: the input and
+output of the mocap-based fits pass through the same low-pass, which leaves an LTI relation
+between them unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:  # containers only: this module reads no file
+    from companion.runtime.aplog import AutopilotLog
+    from companion.runtime.logread import FlightLogData
+
+G_DEFAULT = 9.81
+MAX_DELAY_S = 0.25
+MAX_LAG_S = 0.1
+GRID = 13  # points per parameter of each output-error grid (refined 4x per round)
+MIN_EXCITATION_DEG = 0.5  # std of the set point's angle over the window
+MIN_EXCITATION_THRUST = 0.005  # std of the normalised thrust
+MIN_HOVER_S = 2.0
+WARMUP_S = 1.5
+# The mocap path splits the delays only when it is this clear.
+MIN_R2_DELAY_SPLIT = 0.95
+MAX_DELAY_SPLIT_SPREAD_S = 0.005
+# The mocap lag's accuracy at 0.5 mm mocap noise and 4 deg doublets (+-2 ms measured).
+LAG_RESOLUTION_S = 0.003
+MIN_DRAG_DEG_PER_MS = 2.5  # deg of tilt per m/s: a 1 kg vehicle with 0.4 N/(m/s) of drag
+RP = ("roll", "pitch")
+MIN_R2_WRITE = 0.9  # a fit below this is reported, not written
+MAX_BANDWIDTH = 200.0  # plant.identified's bound
+MOCAP_LOWPASS_HZ = 2.5
+MOCAP_HIGHPASS_HZ = 0.3
+THRUST_LOWPASS_HZ = 5.0
+
+
+class IdentifyError(ValueError):
+    """The log cannot give a fit; ``str()`` is one line naming what is missing."""
+
+
+@dataclass
+class AxisFit:
+    """One first-order + delay fit and its quality."""
+
+    axis: str
+    source: str  # what the output was: "telemetry", "mocap", "autopilot log"
+    bandwidth_rad_s: float
+    delay_s: float
+    gain: float
+    r2: float
+    residual_rms: float
+    samples: int
+    excitation: float  # std of the input (deg for angles, normalised for thrust)
+    unit: str
+
+    def line(self) -> str:
+        return (
+            f"{self.axis:6s} ({self.source}): bandwidth {self.bandwidth_rad_s:6.2f} rad/s, delay "
+            f"{1e3 * self.delay_s:5.1f} ms, gain {self.gain:.3f}; R^2 {self.r2:.4f}, residual "
+            f"{self.residual_rms:.3g} {self.unit} rms, {self.samples} samples, excitation "
+            f"{self.excitation:.3g} {self.unit} std"
+        )
+
+
+@dataclass
+class LagFit:
+    """``y(t) = K x(t - lag) + c``: one measurement of a signal against another."""
+
+    axis: str
+    lag_s: float
+    gain: float
+    r2: float
+    residual_rms: float
+    samples: int
+    unit: str
+    extra_coef: float = 0.0  # the nuisance regressor's coefficient (x scale), 0 without one
+    drag: bool = False  # fitted with the body drag's velocity
+
+    def line(self) -> str:
+        drag = f", drag {self.extra_coef:+.2f} {self.unit}/(m/s) fitted" if self.drag else ""
+        return (
+            f"{self.axis:6s} (mocap tilt vs telemetry): lag {1e3 * self.lag_s:+5.1f} ms, gain "
+            f"{self.gain:.3f}{drag}; R^2 {self.r2:.4f}, residual {self.residual_rms:.3g} "
+            f"{self.unit} rms, {self.samples} samples"
+        )
+
+
+def fit_lag(
+    x: np.ndarray,
+    y: np.ndarray,
+    h: float,
+    axis: str,
+    extra: np.ndarray | None = None,
+    scale: float = 1.0,
+    max_lag: float = MAX_LAG_S,
+    unit: str = "deg",
+) -> LagFit:
+    """The lag (s, either sign, 0.5 ms grid then a parabola) of ``y`` behind ``x``, with gain,
+    offset and an optional nuisance regressor ``extra``; ``x`` interpolated linearly."""
+    t = np.arange(x.size) * h
+    k0, k1 = int(WARMUP_S / h), x.size - int(max_lag / h) - 2
+    if k1 - k0 < 100:
+        raise IdentifyError("too few samples for the mocap lag")
+    yy = y[k0:k1] - y[k0:k1].mean()
+    sst = float(yy @ yy)
+    e = None if extra is None else extra[k0:k1] - extra[k0:k1].mean()
+    taus = np.arange(-max_lag, max_lag + 1e-12, 0.0005)
+    ssr = np.empty(taus.size)
+    gains = np.empty(taus.size)
+    coefs = np.zeros(taus.size)
+    for j, tau in enumerate(taus):
+        xs = np.interp(t[k0:k1] - tau, t, x)
+        xs = xs - xs.mean()
+        A = xs[:, None] if e is None else np.column_stack([xs, e])
+        coef, *_ = np.linalg.lstsq(A, yy, rcond=None)
+        r = yy - A @ coef
+        ssr[j], gains[j] = float(r @ r), float(coef[0])
+        if e is not None:
+            coefs[j] = float(coef[1])
+    i = int(np.argmin(ssr))
+    lag = float(taus[i])
+    if 0 < i < taus.size - 1:  # parabola through the three best
+        a, b, c = ssr[i - 1], ssr[i], ssr[i + 1]
+        den = a - 2 * b + c
+        if den > 0:
+            lag += 0.5 * (a - c) / den * (taus[1] - taus[0])
+    n = k1 - k0
+    return LagFit(
+        axis,
+        lag,
+        gains[i],
+        1.0 - ssr[i] / sst if sst > 0 else 0.0,
+        math.sqrt(ssr[i] / n) * scale,
+        n,
+        unit,
+        coefs[i] * scale,
+        e is not None,
+    )
+
+
+@dataclass
+class IdentifyResult:
+    """Everything ``companion identify`` found."""
+
+    sample_s: float
+    duration_s: float
+    attitude: dict[str, AxisFit]  # roll, pitch, yaw against the telemetry (or autopilot log)
+    mocap: dict[str, LagFit]  # roll, pitch: the mocap thrust tilt against the telemetry
+    via_mocap: dict[str, AxisFit]  # roll, pitch: set point -> mocap tilt (a noisy telemetry)
+    thrust: AxisFit | None
+    inner: dict[str, tuple[float, float]]  # axis -> (bandwidth, delay) for plant.identified
+    hover_throttle: float
+    hover_samples: int
+    thrust_slope_ratio: float | None  # local dT/du over T/u at hover: 1 = linear through zero
+    mocap_latency_s: float
+    attitude_noise_deg: float | None  # the reported attitude's error, when the mocap path fit
+    attitude_delay_s: float
+    delay_note: str
+    cable_length_m: float
+    cable_spread_m: float  # half the 5-95 % range
+    cable_samples: int
+    notes: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["inner"] = {k: {"bandwidth_rad_s": v[0], "delay_s": v[1]} for k, v in self.inner.items()}
+        return d
+
+
+# --------------------------------------------------------------------------------- the fit
+def _lowpass(x: np.ndarray, h: float, hz: float, stages: int = 4) -> np.ndarray:
+    """Cascaded first-order low-passes (causal, along axis 0), started at the first sample.
+    Four stages fall at 80 dB/decade, faster than a second difference lifts white position
+    noise (40 dB/decade), so the acceleration noise stays bounded."""
+    a = 1.0 - math.exp(-2.0 * math.pi * hz * h)
+    y = np.array(x, dtype=float)
+    acc = y[0].copy() if y.ndim > 1 else float(y[0])
+    accs = [acc] * stages if y.ndim == 1 else [y[0].copy() for _ in range(stages)]
+    for i in range(y.shape[0]):
+        v = y[i]
+        for j in range(stages):
+            accs[j] = accs[j] + a * (v - accs[j])
+            v = accs[j]
+        y[i] = v
+    return y
+
+
+def _highpass(x: np.ndarray, h: float, hz: float, stages: int = 3) -> np.ndarray:
+    """``x`` minus its cascaded low-pass: removes the slow band (bias, the position loop's
+    compensation of slow disturbances), along axis 0."""
+    y = np.array(x, dtype=float)
+    for _ in range(stages):
+        y = y - _lowpass(y, h, hz, stages=1)
+    return y
+
+
+def _arx_start(u: np.ndarray, y: np.ndarray, h: float, n_max: int) -> tuple[float, float]:
+    """(bandwidth, delay) of the best equation-error fit over whole delays 0..n_max."""
+    best: tuple[float, int, np.ndarray] | None = None
+    N = y.size
+    for n in range(n_max + 1):
+        k0 = n + 1
+        if N - k0 < 20:
+            break
+        m = N - 1 - k0
+        A = np.column_stack([y[k0 : N - 1], u[0:m], u[1 : m + 1], np.ones(m)])
+        b = y[k0 + 1 : N]
+        coef, *_ = np.linalg.lstsq(A, b, rcond=None)
+        ssr = float(np.sum((A @ coef - b) ** 2))
+        if best is None or ssr < best[0]:
+            best = (ssr, n, coef)
+    if best is None:
+        raise IdentifyError("too few samples for a fit")
+    _, n, coef = best
+    a = float(min(max(coef[0], 1e-6), 1.0 - 1e-6))
+    w = -math.log(a) / h
+    b2 = float(coef[2])
+    f = 0.0
+    if 0.0 < b2 < 1.0 - a:
+        f = 1.0 - math.log(1.0 - b2) / math.log(a)
+    f = min(max(f, 0.0), 1.0)
+    return w, (n + f) * h
+
+
+def _simulate(u: np.ndarray, h: float, w: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Responses (C, N) of the first order + delay to ``u`` for C candidates, from rest."""
+    N = u.size
+    a = np.exp(-w * h)
+    n = np.floor(d / h + 1e-9).astype(int)
+    f = d / h - n
+    a1f = a ** (1.0 - f)
+    b1 = a1f - a
+    b2 = 1.0 - a1f
+    # Time-major (N, C): each step of the recursion reads and writes one contiguous row.
+    idx = np.arange(N)[:, None] - n[None, :]
+    u0 = np.where(idx >= 0, u[np.clip(idx, 0, N - 1)], 0.0)
+    u1 = np.where(idx >= 1, u[np.clip(idx - 1, 0, N - 1)], 0.0)
+    v = u1 * b1[None, :] + u0 * b2[None, :]
+    x = np.zeros(w.size)
+    out = np.empty((N, w.size))
+    for k in range(N):
+        out[k] = x
+        x = a * x + v[k]
+    return out.T
+
+
+def fit_first_order_delay(
+    u: np.ndarray,
+    y: np.ndarray,
+    h: float,
+    axis: str,
+    source: str,
+    unit: str,
+    scale: float = 1.0,
+    max_delay: float = MAX_DELAY_S,
+    extra: np.ndarray | None = None,
+    bandwidth: float | None = None,
+) -> AxisFit:
+    """Fit ``y = K x + c``, ``x`` the first order + delay response to ``u`` (sampled every ``h``
+    s; the input held over each sample). ``scale`` converts the units for the report;
+    ``extra`` (n, m): nuisance regressors fitted alongside (e.g. the body drag's velocity);
+    ``bandwidth``: held at this value, only the delay (and gain, offset) fitted."""
+    u = np.asarray(u, float) - float(np.mean(u[:10]))
+    y_all = np.asarray(y, float)
+    w0, d0 = _arx_start(u, y_all - float(np.mean(y_all[:10])), h, int(max_delay / h))
+    # The simulation starts from rest, the vehicle did not: the first WARMUP_S are not scored.
+    k0 = min(int(WARMUP_S / h), y_all.size // 4)
+    y = y_all[k0:]
+    E = None
+    if extra is not None:
+        E = np.asarray(extra, float).reshape(y_all.size, -1)[k0:]
+        E = E - E.mean(axis=0)
+    w0 = min(max(w0, 0.3), 300.0)
+    if bandwidth is not None:
+        w0 = bandwidth
+        d0 = 0.5 * max_delay
+    sst = float(np.sum((y - y.mean()) ** 2))
+    span_w, span_d = 0.5, 4.0 * h
+    nw = GRID
+    if bandwidth is not None:
+        span_w, span_d, nw = 0.0, 0.5 * max_delay, 1
+    best = None
+    for _ in range(8):
+        ws = w0 * np.exp(np.linspace(-span_w, span_w, nw))
+        ds = np.clip(d0 + np.linspace(-span_d, span_d, GRID), 0.0, max_delay)
+        W, D = np.meshgrid(ws, ds, indexing="ij")
+        X = _simulate(u, h, W.ravel(), D.ravel())[:, k0:]
+        Xc = X - X.mean(axis=1, keepdims=True)
+        yc = y - y.mean()
+        if E is None:
+            sxx = np.sum(Xc * Xc, axis=1)
+            sxy = Xc @ yc
+            K = np.where(sxx > 0, sxy / np.maximum(sxx, 1e-300), 0.0)
+            ssr = sst - K * sxy
+        else:
+            # y = K x + E beta + c per candidate: normal equations of [x, E] (centred).
+            m = E.shape[1]
+            A = np.empty((Xc.shape[0], m + 1, m + 1))
+            A[:, 0, 0] = np.sum(Xc * Xc, axis=1)
+            A[:, 0, 1:] = A[:, 1:, 0] = Xc @ E
+            A[:, 1:, 1:] = E.T @ E
+            bvec = np.empty((Xc.shape[0], m + 1))
+            bvec[:, 0] = Xc @ yc
+            bvec[:, 1:] = E.T @ yc
+            sol = np.linalg.solve(A + 1e-12 * np.eye(m + 1), bvec[:, :, None])[:, :, 0]
+            K = sol[:, 0]
+            ssr = sst - np.sum(sol * bvec, axis=1)
+        i = int(np.argmin(ssr))
+        best = (float(ssr[i]), float(W.ravel()[i]), float(D.ravel()[i]), float(K[i]))
+        iw, idd = divmod(i, ds.size)
+        at_edge = (ws.size > 1 and iw in (0, ws.size - 1)) or (
+            idd in (0, ds.size - 1) and 0.0 < ds[idd] < max_delay
+        )
+        w0, d0 = best[1], best[2]
+        if not at_edge:
+            span_w, span_d = span_w / 4.0, span_d / 4.0
+            if span_d < 2e-5:
+                break
+    assert best is not None
+    ssr, w, d, K = best
+    r2 = 1.0 - ssr / sst if sst > 0 else 0.0
+    return AxisFit(
+        axis,
+        source,
+        w,
+        d,
+        K,
+        r2,
+        math.sqrt(max(ssr, 0.0) / y.size) * scale,
+        int(y.size),
+        float(np.std(u[k0:])) * scale,
+        unit,
+    )
+
+
+# ------------------------------------------------------------------------- the flight log
+REQUIRED_COLUMNS = (
+    "t",
+    *[f"sp_q{a}" for a in "wxyz"],
+    "sp_thrust",
+    *[f"att_q{a}" for a in "wxyz"],
+    *[f"p_{b}_{a}" for b in ("L", "Q") for a in "xyz"],
+)
+
+
+def _euler(q: np.ndarray) -> np.ndarray:
+    """(n, 4) quaternions (w, x, y, z) -> (n, 3) roll, pitch, yaw (rad, ZYX), yaw unwrapped."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    return np.column_stack([roll, pitch, yaw])
+
+
+def _resample(t: np.ndarray, x: np.ndarray, tg: np.ndarray, hold: bool) -> np.ndarray:
+    """Columns of ``x`` on the uniform grid ``tg``: held (a set point) or interpolated."""
+    if hold:
+        i = np.clip(np.searchsorted(t, tg + 1e-9, side="right") - 1, 0, t.size - 1)
+        return x[i]
+    return np.column_stack([np.interp(tg, t, x[:, j]) for j in range(x.shape[1])])
+
+
+def _mocap_tilt(
+    pQ: np.ndarray, pL: np.ndarray, yaw: np.ndarray, h: float, m_Q: float, m_L: float, g: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Roll, pitch of the thrust direction (rad) and the thrust (N) from both bodies' mocap
+    positions: the thrust vector is m_Q a_Q + m_L a_L - m_A g e3 (NED, cable internal)."""
+    aQ = np.zeros_like(pQ)
+    aL = np.zeros_like(pL)
+    aQ[1:-1] = (pQ[2:] - 2 * pQ[1:-1] + pQ[:-2]) / (h * h)
+    aL[1:-1] = (pL[2:] - 2 * pL[1:-1] + pL[:-2]) / (h * h)
+    aQ[0], aQ[-1], aL[0], aL[-1] = aQ[1], aQ[-2], aL[1], aL[-2]
+    f = m_Q * aQ + m_L * aL
+    f[:, 2] -= (m_Q + m_L) * g
+    b3 = -f / np.linalg.norm(f, axis=1, keepdims=True)  # body z axis (down through the belly)
+    c, s = np.cos(yaw), np.sin(yaw)
+    bx = c * b3[:, 0] + s * b3[:, 1]
+    by = -s * b3[:, 0] + c * b3[:, 1]
+    roll = np.arctan2(-by, np.hypot(bx, b3[:, 2]))
+    pitch = np.arctan2(bx, b3[:, 2])
+    return np.column_stack([roll, pitch]), np.linalg.norm(f, axis=1)
+
+
+@dataclass
+class LogSeries:
+    """The engaged part of a flight log on a uniform grid."""
+
+    t: np.ndarray
+    h: float
+    sp_euler: np.ndarray  # (n, 3) rad
+    sp_thrust: np.ndarray
+    att_euler: np.ndarray  # (n, 3) rad
+    p_Q: np.ndarray
+    p_L: np.ndarray
+
+
+def log_series(data: FlightLogData, where: str = "flight log") -> LogSeries:
+    """The rows where a set point was sent and the attitude and both bodies were measured,
+    engaged, resampled on the median period. IdentifyError names what is missing."""
+    missing = [c for c in REQUIRED_COLUMNS if c not in data.num]
+    if missing:
+        raise IdentifyError(
+            f"{where}: no column {', '.join(missing)} (not a companion flight log?)"
+        )
+    t = data.t
+    sp_q = np.column_stack([data.col(f"sp_q{a}") for a in "wxyz"])
+    att_q = np.column_stack([data.col(f"att_q{a}") for a in "wxyz"])
+    thr = data.col("sp_thrust")
+    pQ, pL = data.vec("p_Q"), data.vec("p_L")
+    ok = np.isfinite(t) & np.isfinite(thr)
+    for a in (sp_q, att_q, pQ, pL):
+        ok &= np.all(np.isfinite(a), axis=1)
+    phase = data.text.get("phase")
+    if phase:
+        ok &= np.array([p == "ENGAGED" for p in phase])
+    idx = np.flatnonzero(ok)
+    if idx.size < 100:
+        raise IdentifyError(
+            f"{where}: {idx.size} engaged rows with a set point, a measured attitude and both "
+            "bodies' mocap positions (need >= 100)"
+        )
+    # The longest run of consecutive good rows: a fit across a gap would see a step that was not.
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    starts = np.concatenate([[0], breaks + 1])
+    ends = np.concatenate([breaks + 1, [idx.size]])
+    j = int(np.argmax(ends - starts))
+    sel = idx[starts[j] : ends[j]]
+    ts = t[sel]
+    dts = np.diff(ts)
+    h = float(np.median(dts))
+    if not h > 0:
+        raise IdentifyError(f"{where}: the time column t does not increase")
+    tg = np.arange(ts[0], ts[-1] + 0.5 * h, h)
+    return LogSeries(
+        tg,
+        h,
+        _resample(ts, _euler(sp_q[sel]), tg, hold=True),
+        _resample(ts, thr[sel, None], tg, hold=True)[:, 0],
+        _resample(ts, _euler(att_q[sel]), tg, hold=False),
+        _resample(ts, pQ[sel], tg, hold=False),
+        _resample(ts, pL[sel], tg, hold=False),
+    )
+
+
+def identify_flight(
+    data: FlightLogData,
+    quad_mass: float,
+    load_mass: float,
+    gravity: float = G_DEFAULT,
+    autopilot: tuple[AutopilotLog, float] | None = None,
+    where: str = "flight log",
+) -> IdentifyResult:
+    """All the fits of one flight log (see the module docstring); ``autopilot``: the autopilot's
+    own log and the offset (s) of its boot clock from the flight log's ``t``."""
+    s = log_series(data, where)
+    h = s.h
+    notes: list[str] = []
+    deg = math.degrees(1.0)
+    for i, ax in enumerate(("roll", "pitch")):
+        exc = float(np.std(s.sp_euler[:, i])) * deg
+        if exc < MIN_EXCITATION_DEG:
+            raise IdentifyError(
+                f"{where}: too little excitation on {ax}: the set point's std is {exc:.2f} deg "
+                f"(need >= {MIN_EXCITATION_DEG} deg: fly the identification mission, "
+                "mission.identify.enabled: true; docs/identify.md)"
+            )
+    # Hover: the vehicle nearly at rest.
+    speed = np.linalg.norm(np.gradient(s.p_Q, h, axis=0), axis=1)
+    hover = speed < 0.5
+    if hover.sum() * h < MIN_HOVER_S:
+        raise IdentifyError(
+            f"{where}: no hover segment: the vehicle was below 0.5 m/s for {hover.sum() * h:.1f} s "
+            f"of the engaged flight (need >= {MIN_HOVER_S:g} s)"
+        )
+
+    # 1. Set point -> reported attitude (roll, pitch, yaw).
+    att: dict[str, AxisFit] = {}
+    for i, ax in enumerate(("roll", "pitch", "yaw")):
+        exc = float(np.std(s.sp_euler[:, i])) * deg
+        if ax == "yaw" and exc < MIN_EXCITATION_DEG:
+            notes.append(f"yaw: set point std {exc:.2f} deg, too little to fit: not identified")
+            continue
+        att[ax] = fit_first_order_delay(
+            s.sp_euler[:, i], s.att_euler[:, i], h, ax, "telemetry", "deg", scale=deg
+        )
+
+    # 2. The tilt that mocap shows against the attitude the telemetry reports: the same
+    # physical attitude through two delays; the lag between them is mocap minus telemetry.
+    lp, hp = MOCAP_LOWPASS_HZ, MOCAP_HIGHPASS_HZ
+    pQ_f = _lowpass(s.p_Q, h, lp)
+    tilt, _ = _mocap_tilt(
+        pQ_f, _lowpass(s.p_L, h, lp), s.att_euler[:, 2], h, quad_mass, load_mass, gravity
+    )
+    # Same band-pass on both sides: the low-pass against the acceleration noise, the high-pass
+    # against the slow band where the position loop cancels disturbances (net force ~ 0).
+    tilt = _highpass(tilt, h, hp)
+    att_f = _highpass(_lowpass(s.att_euler[:, :2], h, lp), h, hp)
+    # Body drag tilts the net force against the velocity, which looks like a lead: the lag is
+    # also fitted with the velocity as a regressor, and the two must agree (below).
+    vQ = np.gradient(pQ_f, h, axis=0)
+    cy, sy = np.cos(s.att_euler[:, 2]), np.sin(s.att_euler[:, 2])
+    v_h = (
+        _highpass(cy * vQ[:, 0] + sy * vQ[:, 1], h, hp),
+        _highpass(-sy * vQ[:, 0] + cy * vQ[:, 1], h, hp),
+    )
+    plain = {ax: fit_lag(att_f[:, i], tilt[:, i], h, ax, scale=deg) for i, ax in enumerate(RP)}
+    dragf = {
+        ax: fit_lag(att_f[:, i], tilt[:, i], h, ax, v_h[1 - i], scale=deg)
+        for i, ax in enumerate(RP)
+    }
+    # The drag's coefficient is noise-biased by ~1 deg/(m/s) (the velocity and the tilt come
+    # from the same positions): the drag fit is used only when the drag is clearly there.
+    drag_coef = float(np.mean([abs(f.extra_coef) for f in dragf.values()]))
+    mocap: dict[str, LagFit] = dragf if drag_coef > MIN_DRAG_DEG_PER_MS else plain
+
+    # 2b. When the reported attitude is too noisy for a clean fit (an EKF's error of a degree or
+    # two against 4 deg doublets), the set point against the mocap tilt (same band-pass) gives
+    # the loop instead: its delay then includes the mocap latency.
+    via_mocap: dict[str, AxisFit] = {}
+    if any(att[a].r2 < MIN_R2_WRITE for a in RP):
+        sp_bp = _highpass(_lowpass(s.sp_euler[:, :2], h, lp), h, hp)
+        for i, ax in enumerate(RP):
+            via_mocap[ax] = fit_first_order_delay(
+                sp_bp[:, i], tilt[:, i], h, ax, "mocap", "deg", scale=deg
+            )
+
+    # 3. Thrust: throttle -> the thrust along the body axis (mocap accelerations).
+    cos_t = np.cos(s.att_euler[:, 0]) * np.cos(s.att_euler[:, 1])
+    m_A = quad_mass + load_mass
+    # |m_Q a_Q + m_L a_L - m_A g e3|: the thrust's magnitude, on a wider low-pass than the tilt
+    # (a thrust loop is faster than the attitude's; its excitation is larger against the noise).
+    lpt = THRUST_LOWPASS_HZ
+    pQ_t = _lowpass(s.p_Q, h, lpt)
+    _, T = _mocap_tilt(
+        pQ_t,
+        _lowpass(s.p_L, h, lpt),
+        s.att_euler[:, 2],
+        h,
+        quad_mass,
+        load_mass,
+        gravity,
+    )
+    thrust_fit: AxisFit | None = None
+    slope_ratio: float | None = None
+    if float(np.std(s.sp_thrust)) >= MIN_EXCITATION_THRUST:
+        thrust_fit = fit_first_order_delay(
+            _lowpass(s.sp_thrust, h, lpt),
+            T,
+            h,
+            "thrust",
+            "mocap",
+            "N",
+            extra=np.gradient(pQ_t[:, 2], h)[:, None],  # the body drag's vertical part
+        )
+        thrust_fit.excitation = float(np.std(s.sp_thrust))
+        thrust_fit.unit = "N"
+    else:
+        notes.append(
+            f"thrust: throttle std {np.std(s.sp_thrust):.4f}, too little for its dynamics and "
+            "slope: the hover throttle alone is identified"
+        )
+    hv = hover & (cos_t > 0.9)
+    u_mean = float(np.mean(s.sp_thrust[hv]))
+    T_mean = float(np.mean(T[hv]))
+    hover_throttle = u_mean * m_A * gravity / T_mean
+    if thrust_fit is not None:
+        slope_ratio = thrust_fit.gain * hover_throttle / (m_A * gravity)
+        if abs(slope_ratio - 1.0) > 0.1:
+            e = thrust_expo_of(slope_ratio, hover_throttle)
+            notes.append(
+                f"thrust: the slope at hover is {slope_ratio:.2f} x the line through zero: the "
+                "thrust curve is not linear in the throttle (as T = T_max ((1 - e) u + e u^2): "
+                f"e = {e:.2f}); the vehicle file keeps the linear model through the hover point"
+            )
+
+    # 4. Delays: mocap minus telemetry (roll and pitch agree if the model holds).
+    lags = [mocap[a].lag_s for a in ("roll", "pitch")]
+    lag = float(np.mean(lags))
+    r2_min = min(mocap[a].r2 for a in ("roll", "pitch"))
+    seen = (
+        f"mocap lags the attitude telemetry by {1e3 * lag:+.1f} ms (roll {1e3 * lags[0]:+.1f}, "
+        f"pitch {1e3 * lags[1]:+.1f}; R^2 >= {r2_min:.3f})"
+    )
+    seen += f"; body drag {drag_coef:.1f} deg/(m/s): " + (
+        "fitted alongside" if mocap is dragf else "too small to fit"
+    )
+    clear = r2_min >= MIN_R2_DELAY_SPLIT and abs(lags[0] - lags[1]) <= MAX_DELAY_SPLIT_SPREAD_S
+    if clear and abs(lag) < LAG_RESOLUTION_S:
+        lag = 0.0
+        seen += f": within the {1e3 * LAG_RESOLUTION_S:.0f} ms resolution, taken as 0"
+    elif not clear:
+        lag = 0.0
+        seen += (
+            f": too uncertain (need R^2 >= {MIN_R2_DELAY_SPLIT} and roll, pitch within "
+            f"{1e3 * MAX_DELAY_SPLIT_SPREAD_S:.0f} ms), taken as 0"
+        )
+        notes.append("delays: " + seen)
+    inner: dict[str, tuple[float, float]] = {}
+    if autopilot is not None:
+        inner_ap, note = _autopilot_inner(autopilot, h)
+        notes.append(note)
+        att_delay = max(
+            0.0, float(np.mean([att[a].delay_s - inner_ap[a][1] for a in ("roll", "pitch")]))
+        )
+        mocap_latency = max(0.0, att_delay + lag)
+        delay_note = (
+            f"{seen}; the inner loop from the autopilot's own log (its set point and attitude on "
+            "one clock), the set-point transport delay taken as 0 (it is in the telemetry delay)"
+        )
+        inner.update(inner_ap)
+    else:
+        att_delay, mocap_latency = max(0.0, -lag), max(0.0, lag)
+        delay_note = (
+            f"companion log only: {seen}; the later of the two paths holds the difference and the "
+            "inner loop the rest (the companion sees the same loop; only a shared clock, the "
+            "autopilot log, splits the inner loop from the telemetry delay)"
+        )
+    att_noise: float | None = None
+    if via_mocap and all(via_mocap[a].r2 >= MIN_R2_WRITE for a in RP) and autopilot is None:
+        att_delay = mocap_latency = 0.0
+        # What the telemetry fit could not explain is the estimate's error (the loop is known).
+        att_noise = float(np.mean([att[a].residual_rms for a in RP]))
+        for a in RP:
+            inner[a] = (via_mocap[a].bandwidth_rad_s, via_mocap[a].delay_s)
+        delay_note = (
+            f"the reported attitude is too noisy (roll/pitch R^2 {att['roll'].r2:.2f}/"
+            f"{att['pitch'].r2:.2f}, residual {att['roll'].residual_rms:.2f} deg rms): roll and "
+            "pitch from the set point against the mocap tilt, whose delay holds the mocap "
+            "latency and the set-point transport (written as the inner loop's, delays 0)"
+        )
+        notes.append("attitude: " + delay_note)
+    for a in ("roll", "pitch", "yaw"):
+        if a in inner or a not in att:
+            continue
+        f = att[a]
+        if f.r2 < MIN_R2_WRITE:
+            notes.append(
+                f"{a}: R^2 {f.r2:.3f} < {MIN_R2_WRITE}: a first order + delay does not describe "
+                "it; left out of the vehicle file (the default stays)"
+            )
+            continue
+        inner[a] = (f.bandwidth_rad_s, max(0.0, f.delay_s - att_delay))
+    if thrust_fit is not None and thrust_fit.r2 >= MIN_R2_WRITE:
+        inner["thrust"] = (thrust_fit.bandwidth_rad_s, max(0.0, thrust_fit.delay_s - mocap_latency))
+    elif thrust_fit is not None:
+        notes.append(
+            f"thrust: R^2 {thrust_fit.r2:.3f} < {MIN_R2_WRITE}: its dynamics are left out of the "
+            "vehicle file (the hover throttle is kept)"
+        )
+    for a, (bw, d) in list(inner.items()):
+        if bw > MAX_BANDWIDTH:  # faster than the schema (and the log's rate) can tell
+            notes.append(
+                f"{a}: bandwidth {bw:.0f} rad/s is beyond what a {1e3 * h:.0f} ms log resolves: "
+                f"written as {MAX_BANDWIDTH:g}"
+            )
+            inner[a] = (MAX_BANDWIDTH, d)
+
+    # 5. Cable length.
+    L = np.linalg.norm(s.p_L - s.p_Q, axis=1)
+    p5, p50, p95 = np.percentile(L, [5, 50, 95])
+    return IdentifyResult(
+        sample_s=h,
+        duration_s=float(s.t[-1] - s.t[0]),
+        attitude=att,
+        mocap=mocap,
+        via_mocap=via_mocap,
+        thrust=thrust_fit,
+        inner=inner,
+        hover_throttle=hover_throttle,
+        hover_samples=int(hv.sum()),
+        thrust_slope_ratio=slope_ratio,
+        mocap_latency_s=mocap_latency,
+        attitude_noise_deg=att_noise,
+        attitude_delay_s=att_delay,
+        delay_note=delay_note,
+        cable_length_m=float(p50),
+        cable_spread_m=float(0.5 * (p95 - p5)),
+        cable_samples=int(L.size),
+        notes=notes,
+    )
+
+
+def thrust_expo_of(slope_ratio: float, hover_throttle: float) -> float:
+    """The curvature ``e`` of ``T = T_max ((1 - e) u + e u^2)`` whose slope at the hover throttle
+    ``u`` is ``slope_ratio`` times ``T / u`` there: r (1 - e + e u) = 1 - e + 2 e u."""
+    r, u = slope_ratio, hover_throttle
+    return (r - 1.0) / (r - 1.0 + u * (2.0 - r))
+
+
+def _autopilot_inner(
+    autopilot: tuple[AutopilotLog, float], h: float
+) -> tuple[dict[str, tuple[float, float]], str]:
+    """Roll/pitch/yaw of the autopilot's own set point against its own attitude estimate."""
+    ap, _offset = autopilot
+    t0 = max(ap.t_sp[0], ap.t_att[0])
+    t1 = min(ap.t_sp[-1], ap.t_att[-1])
+    if t1 - t0 < 5.0:
+        raise IdentifyError(
+            f"{ap.path}: its set point and attitude overlap for {max(t1 - t0, 0):.1f} s (need 5)"
+        )
+    hh = min(h, float(np.median(np.diff(ap.t_att))))
+    tg = np.arange(t0, t1, hh)
+    sp = _resample(ap.t_sp, np.radians(ap.sp_deg), tg, hold=True)
+    at = _resample(ap.t_att, np.radians(ap.att_deg), tg, hold=False)
+    sp[:, 2], at[:, 2] = np.unwrap(sp[:, 2]), np.unwrap(at[:, 2])
+    out: dict[str, tuple[float, float]] = {}
+    lines = []
+    for i, ax in enumerate(("roll", "pitch", "yaw")):
+        if np.std(sp[:, i]) < math.radians(MIN_EXCITATION_DEG):
+            continue
+        f = fit_first_order_delay(
+            sp[:, i], at[:, i], hh, ax, "autopilot log", "deg", math.degrees(1)
+        )
+        out[ax] = (f.bandwidth_rad_s, f.delay_s)
+        lines.append(f.line())
+    if "roll" not in out or "pitch" not in out:
+        raise IdentifyError(f"{ap.path}: too little roll/pitch excitation in its set point")
+    return out, "autopilot log: " + "; ".join(lines)
