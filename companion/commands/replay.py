@@ -20,6 +20,10 @@ The measured attitude of each cycle (``att_qw..att_qz``, empty when it was not f
 replay the thrust axis the observers and the thrust projection used; logs without those columns
 replay without a thrust direction and differ even with the flown config. Gain reloads during the flight are
 reported, not followed.
+
+A config that leaves ``thrust_model.hover_throttle`` unset (``companion run`` reads it from the
+autopilot) replays with the hover throttle the flight flew: the recorded config's value when it
+has one, else the one the logged set points imply (:func:`flown_hover_throttle`).
 """
 
 from __future__ import annotations
@@ -101,6 +105,62 @@ class ReplayResult:
     tilt_deg: np.ndarray
 
 
+# Rows tilted less than this (measured, else commanded) give the hover throttle: the angle-boost
+# compensation (cos tilt) differs from 1 by under 0.4 % there.
+HOVER_TILT_DEG = 5.0
+
+
+def flown_hover_throttle(data: Any, hover_thrust_n: float) -> float | None:
+    """The linear thrust model's hover throttle the logged set points were converted with:
+    ``sp_thrust * H / sp_thrust_n`` (median over the unclamped near-level rows), where ``H`` is the
+    flown hover thrust: the thrust of the hover pre-stream rows (``PRESTREAM``, which stream the
+    config's hover thrust), else ``hover_thrust_n``. None when the log has no such row."""
+    u, T = data.col("sp_thrust"), data.col("sp_thrust_n")
+    clamped = data.col("sp_clamped")
+    tilt = data.col("sp_tilt_deg").copy()
+    att = np.column_stack([data.col(c) for c in ATTITUDE_COLUMNS])
+    measured = np.isfinite(att).all(axis=1)
+    if measured.any():
+        qx, qy = att[measured, 1], att[measured, 2]
+        cz = np.clip(1.0 - 2.0 * (qx * qx + qy * qy), -1.0, 1.0)
+        tilt[measured] = np.degrees(np.arccos(cz))
+    ok = np.isfinite(u) & np.isfinite(T) & (T > 0.0) & (u > 0.0) & (clamped != 1.0)
+    ok &= np.isfinite(tilt) & (tilt < HOVER_TILT_DEG)
+    if not ok.any():
+        return None
+    pre = ok & np.array([p == "PRESTREAM" for p in data.text.get("phase", [""] * data.n)])
+    H = float(np.median(T[pre])) if pre.any() else hover_thrust_n
+    return float(np.median(u[ok] * H / T[ok]))
+
+
+def _resolve_hover_throttle(cfg: Any, data: Any, log_path: str) -> tuple[float, str]:
+    """The hover throttle to replay ``cfg`` with when it has none (see the module docstring),
+    and where it came from; ConfigError (one line) when neither the recorded config nor the log
+    gives one."""
+    from companion.config import ConfigError, flown_config_path, load_config
+
+    flown = flown_config_path(log_path)
+    flown_cfg = None
+    if flown.exists():
+        try:
+            flown_cfg = load_config(str(flown), []).config
+        except ConfigError:
+            flown_cfg = None
+    if flown_cfg is not None and flown_cfg.thrust_model.hover_throttle is not None:
+        return flown_cfg.thrust_model.hover_throttle, f"the recorded config {flown.name}"
+    ref = flown_cfg if flown_cfg is not None else cfg
+    v = ref.vehicle
+    hover_thrust = ref.thrust_model.hover_thrust or (v.quad_mass + v.load_mass) * v.gravity
+    hov = flown_hover_throttle(data, hover_thrust)
+    if hov is None or not 0.0 < hov < 1.0:
+        raise ConfigError(
+            f"{log_path}: thrust_model.hover_throttle is not set and the log has no level, "
+            "unclamped set point to read the flown one from: give it with "
+            "--set thrust_model.hover_throttle=VALUE"
+        )
+    return hov, "the logged set points"
+
+
 def _segments(phase: list[str]) -> list[tuple[int, int]]:
     """[start, end) row ranges of each engagement: a run of ENGAGED/HANDBACK rows that starts with
     an ENGAGED row after a non-engaged one (the row the runtime reset the controller on)."""
@@ -138,6 +198,13 @@ def replay(log_path: str, config: str | None = None, sets: list[str] | None = No
     rep = ReplayReport(log=str(log_path), config=str(config), rows=data.n)
     # The runtime's own components and mission builder (nothing is opened: no run()).
     rt = Runtime(cfg, log_path=None)
+    if rt.converter is None:  # linear thrust model without a hover throttle: the flown one
+        rt.ap_hover_throttle, source = _resolve_hover_throttle(cfg, data, str(log_path))
+        rt.converter = rt.make_converter(cfg)
+        rep.notes.append(
+            f"thrust_model.hover_throttle not set: replayed with the flown "
+            f"{rt.ap_hover_throttle:.4g} from {source}"
+        )
     ctrl, conv, sup = rt.controller, rt.converter, rt.supervisor
     period = rt.period
 

@@ -1,0 +1,81 @@
+"""What a newcomer still hit (issue 18): replay with a config that leaves the hover throttle to the
+autopilot, tune without a storage, the README's commands."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _cli(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "companion.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=ROOT,
+    )
+
+
+@pytest.fixture(scope="module")
+def demo_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("demo")
+    demo = _cli("demo", "--json", "--no-plot", "--out", str(out), "--duration", "6")
+    assert demo.returncode == 0, demo.stderr[-2000:]
+    return Path(json.loads(demo.stdout.strip().splitlines()[-1])["log_path"])
+
+
+# -- item 1: replay with a config without thrust_model.hover_throttle ------------------------------
+
+
+def test_replay_with_the_demo_config_takes_the_flown_hover_throttle(demo_log: Path) -> None:
+    # The shipped demo config leaves the hover throttle to the autopilot; the demo flight flew
+    # the px4-sih preset's 0.515 (recorded next to the log).
+    res = _cli("replay", str(demo_log), "--config", "demo", "--json")
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "Traceback" not in res.stderr
+    rep = json.loads(res.stdout)
+    assert rep["replayed"] > 400
+    note = next(n for n in rep["notes"] if "hover_throttle" in n)
+    assert "0.515" in note and "recorded config" in note
+    # The same replay with the value given explicitly: the same commands.
+    res2 = _cli("replay", str(demo_log), "--config", "demo", "--json",
+                "--set", "thrust_model.hover_throttle=0.515")  # fmt: skip
+    rep2 = json.loads(res2.stdout)
+    assert rep2["throttle"] == rep["throttle"] and rep2["F"] == rep["F"]
+
+
+def test_replay_without_a_recorded_config_reads_the_throttle_from_the_rows(
+    demo_log: Path, tmp_path: Path
+) -> None:
+    from companion.commands.replay import flown_hover_throttle
+    from companion.runtime.logread import read_flightlog
+
+    bare = tmp_path / "bare.csv"
+    shutil.copy(demo_log, bare)  # no bare.csv.config.yaml next to it
+    # From the logged set points alone, whatever hover thrust the replay config assumes.
+    for assumed in (1.0, 10.3, 40.0):
+        assert flown_hover_throttle(read_flightlog(bare), assumed) == pytest.approx(0.515, 1e-3)
+    res = _cli("replay", str(bare), "--config", "demo", "--json")
+    assert res.returncode == 0, res.stderr[-2000:]
+    note = next(n for n in json.loads(res.stdout)["notes"] if "hover_throttle" in n)
+    assert "logged set points" in note
+
+
+def test_replay_of_a_log_without_set_points_says_what_is_missing(
+    demo_log: Path, tmp_path: Path
+) -> None:
+    head = tmp_path / "head.csv"
+    head.write_text("".join(demo_log.read_text().splitlines(keepends=True)[:3]))
+    res = _cli("replay", str(head), "--config", "demo")
+    assert res.returncode == 2
+    assert "Traceback" not in res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "thrust_model.hover_throttle" in lines[0]
