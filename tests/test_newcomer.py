@@ -79,3 +79,42 @@ def test_replay_of_a_log_without_set_points_says_what_is_missing(
     assert "Traceback" not in res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and "thrust_model.hover_throttle" in lines[0]
+
+
+# -- item 3: tune without --storage, --study or --out ----------------------------------------------
+
+
+def test_tune_defaults_its_storage_and_study_and_resumes(tmp_path, monkeypatch, capsys) -> None:  # noqa: ANN001
+    optuna = pytest.importorskip("optuna")
+    from companion.cli import main as cli
+
+    monkeypatch.chdir(tmp_path)
+    argv = ["tune", "--config", "robust", "--trials", "2", "--runs", "2", "--params", "k_p",
+            "--no-progress", "--json", "--set", "scenario.duration=2",
+            "--set", "scenario.steady_after=1"]  # fmt: skip
+    assert cli(argv) == 0
+    out = capsys.readouterr()
+    first = json.loads(out.out)
+    assert "study 'robust-circle-noise' in sqlite:///out/tune/tune.db" in out.err
+    assert "run the same command again to resume" in out.err
+    assert first["study"] == "robust-circle-noise" and first["trials"] == 2
+    assert Path(first["out"]) == Path("out/tune/robust-circle-noise.yaml")
+    assert (tmp_path / "out/tune/robust-circle-noise.yaml").read_text().startswith("# Tuned")
+    # The same command again resumes the same study.
+    assert cli(argv) == 0
+    second = json.loads(capsys.readouterr().out)
+    assert first["new_trials"] == 2
+    assert second["trials"] == 4 and second["new_trials"] == 2
+    study = optuna.load_study(
+        study_name="robust-circle-noise", storage=f"sqlite:///{tmp_path}/out/tune/tune.db"
+    )
+    assert len(study.trials) == 4
+
+
+def test_default_study_names_the_config_and_scenarios() -> None:
+    from companion.commands.tune import default_study
+
+    assert default_study("robust", ["circle-noise"]) == "robust-circle-noise"
+    assert (
+        default_study("configs/my prof.yaml", ["circle", "x/hover.yaml"]) == "my_prof-circle-hover"
+    )

@@ -3,7 +3,10 @@
 Search space, objective and the tuned YAML: companion.sim.tune. The study lives in Optuna's
 storage (``--storage sqlite:///FILE``, ``--study NAME``): running the command again with the same
 study adds ``--trials`` trials to it and keeps its best (the setup, i.e. config, scenarios, runs,
-seeds and plant flags, is stored with the study and must match). The first trial of a new study
+seeds and plant flags, is stored with the study and must match). Without ``--storage`` the study
+lives in ``out/tune/tune.db``; without ``--study`` it is named from the config and the scenarios
+(``robust-circle-noise``); without ``--out`` the tuned YAML is ``out/tune/STUDY.yaml``. The
+command prints where the study is, so the same command resumes it. The first trial of a new study
 is the input profile itself (clipped into the bounds), so the tuned file is never worse than the
 input on the search's own objective. Inspect a study with ``optuna-dashboard sqlite:///FILE``.
 
@@ -16,6 +19,7 @@ import argparse
 import datetime as dt
 import json
 import math
+import re
 import shlex
 import sys
 from pathlib import Path
@@ -26,6 +30,15 @@ from companion.config import ConfigError, load_config
 from .airframe_flags import add_airframe_arguments, airframe_overrides
 
 HELP = "tune a profile's gains (Optuna, resumable SQLite study) on Monte Carlo p95 steady RMSE"
+
+DEFAULT_DIR = Path("out") / "tune"
+DEFAULT_STORAGE = f"sqlite:///{DEFAULT_DIR / 'tune.db'}"
+
+
+def default_study(config: str, scenarios: list[str]) -> str:
+    """The study name of a config (its file stem) and scenarios: ``robust-circle-noise``."""
+    parts = [Path(x).stem if x.endswith((".yaml", ".yml")) else x for x in (config, *scenarios)]
+    return "-".join(re.sub(r"[^A-Za-z0-9_.-]+", "_", x) for x in parts)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -58,9 +71,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="also fly SCENARIO once without model error; its steady RMSE / M joins the "
         "objective (repeatable; e.g. circle=0.03 for paper case 2)",
     )
-    p.add_argument("--storage", required=True, help="Optuna storage, e.g. sqlite:///tune.db")
-    p.add_argument("--study", required=True, help="study name (resumed when it exists)")
-    p.add_argument("--out", required=True, help="tuned YAML to write (the input with the best)")
+    p.add_argument(
+        "--storage",
+        help=f"Optuna storage, e.g. sqlite:///tune.db (default: {DEFAULT_STORAGE})",
+    )
+    p.add_argument(
+        "--study",
+        help="study name, resumed when it exists (default: the config and scenarios, "
+        "e.g. robust-circle-noise)",
+    )
+    p.add_argument(
+        "--out",
+        help="tuned YAML to write, the input with the best (default: out/tune/STUDY.yaml)",
+    )
     p.add_argument("--plot", metavar="PNG", help="search history (default: OUT with .png)")
     p.add_argument("--runs", type=int, default=20, help="Monte Carlo runs per scenario and trial")
     p.add_argument("--seed", type=int, default=0, help="seed of the draws and of the sampler")
@@ -162,6 +185,18 @@ def main(args: argparse.Namespace) -> int:
     }
     if args.target_p95 is not None or nominal:  # older studies have neither key
         setup["targets"] = {"p95": args.target_p95, "nominal": nominal}
+    if args.study is None:
+        args.study = default_study(args.config, scenarios)
+    if args.storage is None:
+        DEFAULT_DIR.mkdir(parents=True, exist_ok=True)
+        args.storage = DEFAULT_STORAGE
+    if args.out is None:
+        args.out = str(DEFAULT_DIR / f"{args.study}.yaml")
+    print(
+        f"tune: study {args.study!r} in {args.storage}, tuned YAML {args.out} "
+        f"(run the same command again to resume)",
+        file=sys.stderr,
+    )
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     start = {k: T.round_value(v) for k, v in T.start_point(loaded.config, space).items()}
     try:
@@ -183,6 +218,9 @@ def main(args: argparse.Namespace) -> int:
     # The sampler's seed moves on with the study's size, so a resumed search does not replay the
     # proposals of its first session.
     done_before = len(study.trials)
+    # The enqueued input profile of a new study is waiting, not done: it is one of the new trials.
+    waiting = optuna.trial.TrialState.WAITING
+    ran_before = sum(t.state != waiting for t in study.trials)
     try:
         study.sampler = _sampler(optuna, args.sampler, args.seed + done_before)
     except RuntimeError as exc:
@@ -322,7 +360,7 @@ def main(args: argparse.Namespace) -> int:
     summary = {
         "study": args.study,
         "trials": len(study.trials),
-        "new_trials": len(study.trials) - done_before,
+        "new_trials": len(study.trials) - ran_before,
         "best_value": best.value,
         "best_trial": best.number,
         "start_value": first.value,
