@@ -74,6 +74,32 @@ def _rate(msgs, t0: float, t1: float) -> tuple[float, list[float]]:
     return (len(ts) - 1) / (ts[-1] - ts[0]), gaps
 
 
+def _assert_clock_ticks(app, summary: dict, rate_hz: float) -> list[dict]:  # noqa: ANN001
+    """The clock loop's accounting, from the companion's own flight log (returned): between its
+    first and last cycle every tick of ``rate_hz`` is a cycle or a counted skip (the first and
+    the last cycle are each less than a period late), so cycles + skips = rate x time however
+    slow the machine; and no window of 5 periods holds more than 5 cycles + 1 for its edge (a
+    late cycle never bunches the next ones to catch up). What rate a Python loop holds on a
+    given machine belongs to tools/bench.py, not here."""
+    rows = list(csv.DictReader(app.log.open()))
+    ts = [float(r["t"]) for r in rows]
+    assert len(ts) == summary["cycles"]  # flushed on exit
+    ticks = summary["cycles"] + summary["skipped_ticks"] - 1
+    assert abs(ticks - rate_hz * (ts[-1] - ts[0])) <= 2.0, (ticks, ts[-1] - ts[0])
+    window = 5.0 / rate_hz
+    j = 0
+    for i, t in enumerate(ts):
+        while ts[j] <= t - window:
+            j += 1
+        assert i - j + 1 <= 6, (t, ts[j : i + 1])
+    return rows
+
+
+def _assert_each_send_arrived(rows: list[dict], sps) -> None:  # noqa: ANN001
+    """Every cycle that sent a set point reached the autopilot (loopback loses nothing)."""
+    assert len(sps) == sum(r["sent"] == "1" for r in rows), (len(sps), len(rows))
+
+
 def test_px4_prestream_offboard_rate_and_handback(peers, tmp_path: Path) -> None:
     ap, tx, mav_port, mocap_port = peers["make"]("px4")
     app = run_companion(
@@ -103,25 +129,18 @@ def test_px4_prestream_offboard_rate_and_handback(peers, tmp_path: Path) -> None
     assert len(pre) / (req.t - pre[0].t) > 2.0
     assert all(abs(r.msg.thrust - PX4.thrust_model.hover_throttle) < 1e-6 for r in pre)
 
-    # Engaged: set points at the configured rate (100 Hz), all well formed.
+    # Engaged: all set points well formed, every tick a cycle or a counted skip, none bunched,
+    # each sent one received, and no hole near PX4's offboard-loss timeout.
     _check_setpoints(sps)
     t_on = next(t for t, m in ap.mode_log if m == "offboard")
     rate, gaps = _rate(sps, t_on + 0.2, back.t - 0.05)
-    assert rate == pytest.approx(PX4.runtime.rate_hz, rel=0.03), rate
-    # Cycle-to-cycle spacing from the companion's own log (the test's receiver thread shares a
-    # process with the mocap sender, so its timestamps jitter more than the sender's). On an
-    # oversubscribed machine (other suites running) allow more scheduling noise.
-    busy = os.getloadavg()[0] > (os.cpu_count() or 1)
-    rows = list(csv.DictReader(app.log.open()))
-    t_eng = [float(r["t"]) for r in rows if r["phase"] == "ENGAGED" and r["sent"] == "1"]
-    log_gaps = sorted(b - a for a, b in zip(t_eng, t_eng[1:], strict=False))
-    period = 1.0 / PX4.runtime.rate_hz
-    assert log_gaps[int(0.99 * len(log_gaps))] < (3.0 if busy else 1.5) * period
-    assert max(gaps) < 0.1
-    assert summary["late_cycles"] <= (0.05 if busy else 0.01) * summary["cycles"] + 1
+    rows = _assert_clock_ticks(app, summary, PX4.runtime.rate_hz)
+    _assert_each_send_arrived(rows, sps)
+    assert max(gaps) < 0.25
     print(
         f"\n100 Hz: measured {rate:.2f} Hz, gap p50 {statistics.median(gaps) * 1e3:.2f} ms,"
-        f" max {max(gaps) * 1e3:.2f} ms, late cycles {summary['late_cycles']}"
+        f" max {max(gaps) * 1e3:.2f} ms, late cycles {summary['late_cycles']},"
+        f" skipped {summary['skipped_ticks']}"
     )
     # Streaming stops once the autopilot shows the hand-back mode.
     t_back = next(t for t, m in ap.mode_log if m == "posctl" and t > t_on)
@@ -155,8 +174,7 @@ def test_ardupilot_guided_and_pilot_takeover_stops_at_once(peers, tmp_path: Path
     assert summary["result"] == "DONE" and "loiter" in summary["reason"]
     sps = ap.messages("SET_ATTITUDE_TARGET")
     _check_setpoints(sps)
-    rate, _ = _rate(sps, ap.commands(176)[0].t + 0.3, t_switch - 0.05)
-    assert rate == pytest.approx(50.0, rel=0.03), rate
+    _assert_each_send_arrived(_assert_clock_ticks(app, summary, 50.0), sps)
     # Stop in the cycle that sees the HEARTBEAT: nothing later than one period (+ loopback).
     late = [r.t - t_switch for r in sps if r.t > t_switch]
     assert not late or max(late) < 1.0 / 50 + 0.01, late
@@ -212,10 +230,8 @@ def test_malformed_datagrams_counted_loop_keeps_flying(peers, tmp_path: Path) ->
     for n in bad.values():
         assert abs(n - summary["mocap_accepted"] / 3) <= 3, (bad, summary["mocap_accepted"])
     assert summary["result"] == "DONE" and summary["mocap_accepted"] > 100
-    sps = ap.messages("SET_ATTITUDE_TARGET")
-    t_on = next(t for t, m in ap.mode_log if m == "offboard")
-    rate, _ = _rate(sps, t_on + 0.2, t_on + 1.8)
-    assert rate == pytest.approx(100.0, rel=0.03)
+    rows = _assert_clock_ticks(app, summary, 100.0)
+    _assert_each_send_arrived(rows, ap.messages("SET_ATTITUDE_TARGET"))
 
 
 def test_frames_from_a_non_allowlisted_source_are_refused(peers, tmp_path: Path) -> None:
@@ -367,19 +383,27 @@ def test_mocap_trigger_one_cycle_per_frame_and_estimator_feed(peers, tmp_path: P
     _check_setpoints(sps)
     t_on = next(t for t, m in ap.mode_log if m == "offboard")
     rate, _ = _rate(sps, t_on + 0.2, t_on + 1.8)
-    assert rate == pytest.approx(200.0, rel=0.05), rate
     print(
         f"\nper-frame trigger: {rate:.1f} Hz, frame->send latency p50"
         f" {summary['latency_p50_ms']} ms, p99 {summary['latency_p99_ms']} ms"
     )
-    # The cycle runs on the frame, not on the next clock tick: a clock-triggered loop would add
-    # up to a period of waiting (p50 ~2.5 ms at 200 Hz). How fast the cycle itself is belongs to
-    # tools/bench.py --latency (0.25-0.6 ms on a quiet machine, 1.1 ms seen on a slow shared VM).
-    assert summary["latency_p50_ms"] < 0.4 * 1e3 / 200.0, summary["latency_p50_ms"]
+    # The cycle runs on the frame, not on a clock tick: every engaged cycle answers a frame of
+    # its own (none twice), and the frames answered are the frames that came, but for those
+    # that came in one wake-up with the next (a burst of the test's sender thread). How fast
+    # the cycle itself is belongs to tools/bench.py --latency.
+    rows = [r for r in csv.DictReader(app.log.open()) if r["phase"] == "ENGAGED"]
+    seqs = [int(r["seq"]) for r in rows]
+    assert len(seqs) > 200
+    assert all(b > a for a, b in zip(seqs, seqs[1:], strict=False)), "a frame got two cycles"
+    assert len(seqs) >= 0.9 * (seqs[-1] - seqs[0] + 1), (len(seqs), seqs[0], seqs[-1])
+    assert all(r["sent"] == "1" for r in rows)
     odo = ap.messages("ODOMETRY")
     assert odo and all(r.msg.frame_id == 20 and r.msg.child_frame_id == 12 for r in odo)
-    o_rate, _ = _rate(odo, odo[0].t, odo[-1].t)
-    assert o_rate == pytest.approx(PX4.forward.rate_hz, rel=0.15), o_rate
+    # Forwarded at forward.rate_hz at most (from frame-triggered cycles: a frame's jitter
+    # above it), and not starved.
+    span = odo[-1].t - odo[0].t
+    assert len(odo) - 1 <= PX4.forward.rate_hz * span * 1.1 + 1, (len(odo), span)
+    assert len(odo) - 1 >= 0.5 * PX4.forward.rate_hz * span, (len(odo), span)
     assert odo[-1].msg.z == pytest.approx(-1.5, abs=1e-6)
 
 
