@@ -228,7 +228,8 @@ def test_candidates_in_one_batch_score_as_each_alone() -> None:
         assert m["objective"] == one["objective"]
         sc, nom = m["scenarios"]["circle-noise"], m["nominal"]["circle"]
         assert sc["objective"] == pytest.approx(
-            sc["p95_rmse_steady_m"] / 0.1 + sc["failures"], rel=1e-12
+            min(sc["p95_rmse_steady_m"], 0.2) / 0.1 + T.failure_cost(0.2, 0.1) * sc["failures"],
+            rel=1e-12,
         )
         assert nom["objective"] == pytest.approx(nom["rmse_steady_m"] / 0.03 + nom["failed"])
         assert m["objective"] == max(sc["objective"], nom["objective"])

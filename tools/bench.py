@@ -298,10 +298,9 @@ def montecarlo_section(config: str, runs: int, scalar_runs: int, workers: int) -
     wall_b = time.perf_counter() - t0
     if st["engine"] != "batched":
         raise SystemExit(f"{config}: not batched ({'; '.join(st['batched_unsupported'])})")
-    # The same samples on both engines for the agreement check (draw_samples depends on n).
-    same = (
-        res_b if scalar_runs == runs else run_montecarlo(cfg, scalar_runs, engine="batched", **kw)
-    )
+    # Run i's draw depends on the seed and i only: the first scalar_runs batched runs are the
+    # scalar ones' samples.
+    same = res_b[:scalar_runs]
     d_rmse, outcome_diff = 0.0, 0
     for a, b in zip(same, res_s):
         x, y = a["rmse_steady_m"], b["rmse_steady_m"]

@@ -1,15 +1,21 @@
-"""``companion montecarlo``: robustness statistics over sampled model errors and seeds."""
+"""``companion montecarlo``: robustness statistics over sampled model errors and seeds.
+
+Run i's model errors and noise seed depend on ``--seed`` and i only (companion.sim.montecarlo.
+draw_sample): ``--runs-detail`` gives each run the command that flies it alone
+(``--run-index I``, the scalar engine), and a study with more ``--runs`` keeps the first ones."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import shlex
 import sys
+from typing import Any
 
 from companion.config import ConfigError, load_config
 
-from .airframe_flags import add_airframe_arguments, airframe_overrides
+from .airframe_flags import add_airframe_arguments, airframe_argv, airframe_overrides
 from .argtypes import nonnegative_float, positive_float, positive_int
 
 HELP = "Monte Carlo runs over +-30 % model errors and noise/gust seeds: median/p95 RMSE, failures"
@@ -29,7 +35,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--runs-detail", action="store_true", help="include every run in the JSON")
+    p.add_argument(
+        "--runs-detail",
+        action="store_true",
+        help="include every run in the JSON, each with the command that replays it alone",
+    )
+    p.add_argument(
+        "--run-index",
+        type=int,
+        action="append",
+        metavar="I",
+        help="fly only run I of the study (repeatable; its draw depends on --seed and I only, "
+        "not on --runs)",
+    )
     p.add_argument("--plot", metavar="DIR", help="write the RMSE histogram PNG to DIR")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument(
@@ -58,12 +76,23 @@ def _clean(v: object) -> object:
     return v
 
 
+def replay_command(args: argparse.Namespace, index: int) -> str:
+    """The command that flies run ``index`` of this study alone (scalar engine, the reference)."""
+    argv = ["companion", "montecarlo", "--config", args.config, "--scenario", args.scenario,
+            "--seed", str(args.seed), "--spread", f"{args.spread:g}",
+            "--fail-rmse", f"{args.fail_rmse:g}", *airframe_argv(args)]  # fmt: skip
+    for item in args.set:
+        argv += ["--set", item]
+    argv += ["--run-index", str(index), "--engine", "scalar", "--json", "--runs-detail"]
+    return shlex.join(argv)
+
+
 def main(args: argparse.Namespace) -> int:
     from companion.sim.montecarlo import (
-        format_table,
-        plot_histogram,
+        Job,
+        draw_sample,
+        run_jobs,
         run_montecarlo,
-        summarize,
         timed,
     )
     from companion.sim.scenarios import with_scenario
@@ -84,6 +113,27 @@ def main(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     run_stats: dict = {}
+    if args.run_index is not None:
+        if any(i < 0 for i in args.run_index):
+            print(f"error: --run-index {args.run_index}: expected >= 0", file=sys.stderr)
+            return 2
+        try:
+            jobs = [Job(draw_sample(i, args.seed, args.spread)) for i in args.run_index]
+            results, wall = timed(
+                run_jobs,
+                cfg,
+                jobs,
+                workers=args.workers,
+                fail_rmse=args.fail_rmse,
+                progress=not args.no_progress,
+                scheduler=args.scheduler,
+                engine=args.engine,
+                stats=run_stats,
+            )
+        except (ValueError, RuntimeError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        return _report(args, cfg, loaded, results, wall, run_stats)
     try:
         results, wall = timed(
             run_montecarlo,
@@ -101,6 +151,19 @@ def main(args: argparse.Namespace) -> int:
     except (ValueError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    return _report(args, cfg, loaded, results, wall, run_stats)
+
+
+def _report(
+    args: argparse.Namespace,
+    cfg: Any,
+    loaded: Any,
+    results: list[dict],
+    wall: float,
+    run_stats: dict,
+) -> int:
+    from companion.sim.montecarlo import format_table, plot_histogram, summarize
+
     if run_stats.get("batched_unsupported"):
         print(
             "note: batched engine cannot run this config ("
@@ -123,7 +186,7 @@ def main(args: argparse.Namespace) -> int:
     if args.plot:
         s["plot"] = str(plot_histogram(results, args.plot, args.fail_rmse))
     if args.runs_detail:
-        s["results"] = results
+        s["results"] = [{**r, "replay": replay_command(args, r["index"])} for r in results]
     if args.json:
         print(json.dumps(_clean(s)))
     else:
@@ -134,4 +197,13 @@ def main(args: argparse.Namespace) -> int:
         print(f"wall {wall:.1f} s on {where}, {s['engine']} engine")
         if args.plot:
             print(f"plot: {s['plot']}")
+        if args.runs_detail or args.run_index is not None:
+            for r in results:
+                why = ", ".join(r["reasons"]) or "ok"
+                print(
+                    f"run {r['index']}: steady RMSE {r['rmse_steady_m']:.4g} m ({why}); seed "
+                    f"{r['seed']}, load_mass x{r['load_mass']:.4f}, cable_length "
+                    f"x{r['cable_length']:.4f}, quad_mass x{r['quad_mass']:.4f}, thrust_scale "
+                    f"x{r['thrust_scale']:.4f}; alone: {replay_command(args, r['index'])}"
+                )
     return 0

@@ -182,6 +182,9 @@ def main(args: argparse.Namespace) -> int:
         "sets": sets,
         "vehicle_preset": args.vehicle_preset,
         "params": [p.name for p in space],
+        # Run i's draw from (seed, i) alone (issue 18): a study scored on the older draws, which
+        # depended on --runs, is another setup.
+        "draws": "per-run",
     }
     if args.target_p95 is not None or nominal:  # older studies have neither key
         setup["targets"] = {"p95": args.target_p95, "nominal": nominal}

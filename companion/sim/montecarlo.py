@@ -55,14 +55,23 @@ class Sample:
     thrust_scale: float
 
 
-def draw_samples(n: int, seed: int = 0, spread: float = 0.3) -> list[Sample]:
-    """``n`` reproducible draws: uniform factors in [1 - spread, 1 + spread], distinct seeds."""
+def draw_sample(index: int, seed: int = 0, spread: float = 0.3) -> Sample:
+    """Run ``index``'s draw: its own generator, seeded by (``seed``, ``index``) alone, gives its
+    uniform factors in [1 - spread, 1 + spread] and its noise seed. So run i is the same in a
+    study of any size (a study can be extended, a run replayed alone: ``montecarlo
+    --run-index``)."""
     if not 0.0 <= spread < 1.0:
         raise ValueError(f"spread must be in [0, 1), got {spread}")
-    rng = np.random.default_rng(seed)
-    f = rng.uniform(1.0 - spread, 1.0 + spread, size=(n, len(FACTORS)))
-    seeds = rng.integers(0, 2**31 - 1, size=n)
-    return [Sample(i, int(seeds[i]), *(float(x) for x in f[i])) for i in range(n)]
+    if seed < 0 or index < 0:
+        raise ValueError(f"seed and run index must be >= 0, got {seed}, {index}")
+    rng = np.random.default_rng([seed, index])
+    f = rng.uniform(1.0 - spread, 1.0 + spread, size=len(FACTORS))
+    return Sample(index, int(rng.integers(0, 2**31 - 1)), *(float(x) for x in f))
+
+
+def draw_samples(n: int, seed: int = 0, spread: float = 0.3) -> list[Sample]:
+    """Runs 0 .. ``n - 1`` (:func:`draw_sample`): reproducible, each independent of ``n``."""
+    return [draw_sample(i, seed, spread) for i in range(n)]
 
 
 def apply_sample(cfg: Config, s: Sample) -> Config:
