@@ -55,15 +55,15 @@ def quat_deg(roll: float, pitch: float, yaw: float) -> tuple[float, float, float
     )
 
 
-def write_flight_log(path: Path, boot_clock: bool, t_end: float = 8.0) -> None:
+def write_flight_log(path: Path, boot_clock: bool, t_end: float = 8.0, yaw: float = 30.0) -> None:
     fl = FlightLog(path)
     for k in range(int(t_end * 100)):
         t = k * 0.01
         r, p = roll_pitch(t)
         rs, ps = roll_pitch(t + SP_LEAD_S)
         rec = CycleRecord(t, "ENGAGED", "ok", "OFFBOARD", True, sent=True)
-        rec.att_q = quat_deg(float(r), float(p), 30.0)
-        rec.sp_q = quat_deg(float(rs), float(ps), 30.0)
+        rec.att_q = quat_deg(float(r), float(p), yaw)
+        rec.sp_q = quat_deg(float(rs), float(ps), yaw)
         rec.sp_thrust = 0.5 + 0.01 * math.sin(t)
         if boot_clock:
             rec.ap_boot_ms = (t + OFFSET_S) * 1e3
@@ -115,19 +115,40 @@ def _df_fmt(type_id: int, name: str, fmt: str, cols: str, length: int) -> bytes:
     )
 
 
-def write_dataflash(path: Path, t0: float, t1: float) -> None:
-    """FMT, then ATT at 100 Hz (centi-degrees, yaw 0..360) over the boot clock [t0, t1] s."""
+CTUN_COLS = "TimeUS,ThI,ABst,ThO,ThH,DAlt,Alt,BAlt,DSAlt,SAlt,TAlt,DCRt,CRt"
+
+
+def write_dataflash(
+    path: Path, t0: float, t1: float, yaw_cd: int = 3000, ctun: bool = False
+) -> None:
+    """FMT, then ATT at 100 Hz (centi-degrees, yaw 0..360 as ArduPilot logs it: ``yaw_cd``) over
+    the boot clock [t0, t1] s; with ``ctun`` also Copter's CTUN at 25 Hz ("Qffffffefffhh",
+    ArduCopter/Log.cpp): ThI the flight log's thrust, ThO boosted by ABst = 1.02."""
     out = bytearray(_df_fmt(128, "FMT", "BBnNZ", "Type,Length,Name,Format,Columns", 89))
     att_cols = "TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw,ErrRP,ErrYaw"
     out += _df_fmt(35, "ATT", "QccccCCCC", att_cols, 3 + struct.calcsize("<QhhhhHHHH"))
-    for tb in np.arange(t0, t1, 0.01):
+    if ctun:
+        out += _df_fmt(36, "CTUN", "Qffffffefffhh", CTUN_COLS, 3 + struct.calcsize("<Q6fi3f2h"))
+    for k, tb in enumerate(np.arange(t0, t1, 0.01)):
         tc = tb - OFFSET_S
         r, p = roll_pitch(tc)
         rs, ps = roll_pitch(tc + SP_LEAD_S)
         cd = [int(round(100 * float(a))) for a in (rs, r, ps, p)]
+        us = int(round(tb * 1e6))
         out += DF_HEAD + bytes([35])
-        out += struct.pack("<QhhhhHHHH", int(round(tb * 1e6)), *cd, 3000, 3000, 1, 2)
+        out += struct.pack("<QhhhhHHHH", us, *cd, yaw_cd, yaw_cd, 1, 2)
+        if ctun and k % 4 == 0:
+            thi = 0.5 + 0.01 * math.sin(tc)
+            body = struct.pack(
+                "<Q6fi3f2h", us, thi, 1.02, thi * 1.02, 0.5, 1, 1, 100, 1, 1, 1, 0, 0
+            )
+            out += DF_HEAD + bytes([36]) + body
     path.write_bytes(bytes(out))
+
+
+def _png_size(png: Path) -> tuple[int, int]:
+    w, h = struct.unpack(">II", png.read_bytes()[16:24])  # the IHDR chunk
+    return w, h
 
 
 # -- tests ---------------------------------------------------------------------------------------
@@ -226,3 +247,43 @@ def test_errors_are_one_line(
     monkeypatch.setitem(sys.modules, "pyulog", None)
     with pytest.raises(AutopilotLogError, match=r"\[logs\]"):
         read_autopilot_log(ul)
+
+
+def test_dataflash_yaw_wraps_as_the_companion_s_and_ctun_gives_the_thrust_panel(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """ArduPilot logs yaw 0..360 (330 deg here) where the companion has +-180 (-30 deg): both are
+    wrapped alike, so they agree; CTUN's ThI is the companion's thrust, on its own clock."""
+    fl = tmp_path / "f.csv"
+    write_flight_log(fl, boot_clock=True, yaw=-30.0)
+    df = tmp_path / "00000003.BIN"
+    write_dataflash(df, 100.0, 150.0, yaw_cd=33000, ctun=True)
+    ap = read_autopilot_log(df)
+    assert ap.att_deg[:, 2] == pytest.approx(-30.0) and ap.sp_deg[:, 2] == pytest.approx(-30.0)
+    assert ap.thrust is not None and ap.t_thrust is not None and ap.thrust_out is not None
+    assert len(ap.t_thrust) == pytest.approx(len(ap.t_att) / 4, abs=1)
+    assert ap.thrust_out == pytest.approx(1.02 * ap.thrust, rel=1e-6)
+    al = align(read_flightlog(fl), ap)
+    assert al.yaw_rms_deg is not None and al.yaw_rms_deg < 0.01
+    assert al.thrust_rms is not None and al.thrust_rms < 1e-3
+    out = tmp_path / "fig"
+    assert cli_main(["plot", str(fl), "--out", str(out), "--autopilot-log", str(df)]) == 0
+    text = capsys.readouterr().out
+    assert "yaw RMS 0.000 deg" in text and "thrust sent vs logged 0.000" in text
+    # Four panels (roll, pitch, yaw, thrust), as on a ULog; without CTUN three.
+    w, h4 = _png_size(out / "autopilot_overlay.png")
+    write_dataflash(df, 100.0, 150.0, yaw_cd=33000)
+    assert read_autopilot_log(df).thrust is None
+    assert cli_main(["plot", str(fl), "--out", str(out), "--autopilot-log", str(df)]) == 0
+    w3, h3 = _png_size(out / "autopilot_overlay.png")
+    assert w3 == w and h4 == pytest.approx(h3 * 4 / 3, rel=0.02)
+
+
+def test_yaw_wrap_helpers() -> None:
+    from companion.runtime.aplog import _break_wraps, wrap180
+
+    assert wrap180(np.array([0.0, 179.0, 181.0, 330.0, 360.0, -190.0])) == pytest.approx(
+        [0.0, 179.0, -179.0, -30.0, 0.0, 170.0]
+    )
+    y = _break_wraps(np.array([170.0, 179.0, -179.0, -170.0]))
+    assert np.isnan(y[2]) and y[1] == 179.0 and y[3] == -170.0

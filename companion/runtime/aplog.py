@@ -7,7 +7,11 @@
   SET_ATTITUDE_TARGET as PX4's mavlink_receiver published it), timestamps in us since boot.
 - DataFlash (read with pymavlink's ``DFReader``): ``ATT`` (``TimeUS``, ``DesRoll``/``Roll``,
   ``DesPitch``/``Pitch``, ``DesYaw``/``Yaw`` in degrees; AP_AHRS's Write_Attitude,
-  libraries/AP_AHRS/AP_AHRS_Logging.cpp), TimeUS in us since boot (AP_HAL::micros64).
+  libraries/AP_AHRS/AP_AHRS_Logging.cpp), TimeUS in us since boot (AP_HAL::micros64); the
+  yaw is logged 0..360 (wrap_360) and is wrapped to (-180, 180] here, as the companion's is. Copter's
+  ``CTUN`` (``ThI`` the throttle the attitude controller was given, i.e. the companion's thrust;
+  ``ThO`` the motors' throttle after the angle boost ``ABst``; ArduCopter/Log.cpp
+  Log_Write_Control_Tuning) gives the thrust panel.
 
 Both autopilots stamp their MAVLink ``time_boot_ms`` from the same boot clock, so the flight log's
 ``ap_boot_ms`` (the autopilot boot time of each row, estimated by the link from
@@ -44,7 +48,10 @@ class AutopilotLog:
     att_deg: np.ndarray  # (n, 3) roll, pitch, yaw
     t_sp: np.ndarray
     sp_deg: np.ndarray  # (m, 3)
-    thrust: np.ndarray | None = None  # normalised, on t_sp (ULog only)
+    thrust: np.ndarray | None = None  # normalised thrust set point, on t_thrust
+    t_thrust: np.ndarray | None = None  # None: on t_sp
+    thrust_out: np.ndarray | None = None  # DataFlash CTUN.ThO: the motors' throttle, boosted
+    thrust_label: str = "autopilot thrust set point"
 
 
 @dataclass
@@ -58,6 +65,22 @@ class Alignment:
     sp_rms_deg: float | None  # roll/pitch RMS, companion's set point vs log's set point
     overlap_s: float
     notes: list[str] = field(default_factory=list)
+    yaw_rms_deg: float | None = None  # yaw, companion-received vs log estimate (wrapped difference)
+    thrust_rms: float | None = None  # companion's sent thrust vs the log's thrust set point (0-1)
+
+
+def wrap180(deg: np.ndarray) -> np.ndarray:
+    """Angles in degrees wrapped to [-180, 180) (ArduPilot logs yaw 0..360)."""
+    return (np.asarray(deg, dtype=float) + 180.0) % 360.0 - 180.0
+
+
+def _break_wraps(y: np.ndarray) -> np.ndarray:
+    """``y`` (deg) with NaN where it wraps by more than 180 deg between samples, so a plotted
+    line does not cross the axis at each +-180 wrap."""
+    out = np.asarray(y, dtype=float).copy()
+    jump = np.abs(np.diff(out)) > 180.0
+    out[1:][jump] = np.nan
+    return out
 
 
 def euler_deg(q: np.ndarray) -> np.ndarray:
@@ -129,16 +152,26 @@ def _read_dataflash(p: Path) -> AutopilotLog:
     except Exception as exc:  # DFReader raises several types on a corrupt file
         raise AutopilotLogError(f"{p}: not a readable DataFlash log: {exc}") from exc
     rows: list[tuple[float, ...]] = []
+    ctun: list[tuple[float, float, float]] = []
     while True:
-        m = log.recv_match(type="ATT")
+        m = log.recv_match(type=["ATT", "CTUN"])
         if m is None:
             break
-        rows.append((m.TimeUS, m.DesRoll, m.Roll, m.DesPitch, m.Pitch, m.DesYaw, m.Yaw))
+        if m.get_type() == "ATT":
+            rows.append((m.TimeUS, m.DesRoll, m.Roll, m.DesPitch, m.Pitch, m.DesYaw, m.Yaw))
+        else:
+            ctun.append((m.TimeUS, m.ThI, m.ThO))
     if not rows:
         raise AutopilotLogError(f"{p}: no ATT messages in this DataFlash log")
     a = np.asarray(rows, dtype=float)
+    a[:, 5:7] = wrap180(a[:, 5:7])
     t = a[:, 0] * 1e-6
-    return AutopilotLog(p, "dataflash", t, a[:, [2, 4, 6]], t.copy(), a[:, [1, 3, 5]])
+    out = AutopilotLog(p, "dataflash", t, a[:, [2, 4, 6]], t.copy(), a[:, [1, 3, 5]])
+    if ctun:
+        c = np.asarray(ctun, dtype=float)
+        out.t_thrust, out.thrust, out.thrust_out = c[:, 0] * 1e-6, c[:, 1], c[:, 2]
+        out.thrust_label = "autopilot throttle in (CTUN.ThI)"
+    return out
 
 
 def _interp(t_new: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -254,7 +287,17 @@ def align(data: FlightLogData, ap: AutopilotLog) -> Alignment:
     att_rms = _rms_deg(tb, att_c, ap.t_att, ap.att_deg)
     sp_c = euler_deg(_quat_cols(data, "sp_q"))
     sp_rms = _rms_deg(tb, sp_c, ap.t_sp, ap.sp_deg) if len(ap.t_sp) >= 2 else None
-    return Alignment(offset, method, xoff, att_rms, sp_rms, overlap, notes)
+    yaw_ap = np.degrees(np.unwrap(np.radians(ap.att_deg[:, 2])))  # no interpolation across a wrap
+    e = wrap180(att_c[:, 2] - _interp(tb, ap.t_att, yaw_ap))
+    e = e[np.isfinite(e)]
+    yaw_rms = float(np.sqrt(np.mean(e * e))) if len(e) else None
+    thrust_rms = None
+    if ap.thrust is not None:
+        t_th = ap.t_thrust if ap.t_thrust is not None else ap.t_sp
+        e = data.col("sp_thrust") - _interp(tb, t_th, ap.thrust)
+        e = e[np.isfinite(e)]
+        thrust_rms = float(np.sqrt(np.mean(e * e))) if len(e) else None
+    return Alignment(offset, method, xoff, att_rms, sp_rms, overlap, notes, yaw_rms, thrust_rms)
 
 
 def alignment_line(ap: AutopilotLog, al: Alignment) -> str:
@@ -265,7 +308,8 @@ def alignment_line(ap: AutopilotLog, al: Alignment) -> str:
         f"autopilot log: {ap.kind} {ap.path.name}, offset {al.offset_s:.3f} s ({al.method}),"
         f" cross-correlation {f(al.xcorr_offset_s, 's')}, overlap {al.overlap_s:.1f} s;"
         f" roll/pitch RMS received vs logged {f(al.att_rms_deg, 'deg')},"
-        f" set point sent vs logged {f(al.sp_rms_deg, 'deg')}"
+        f" set point sent vs logged {f(al.sp_rms_deg, 'deg')}; yaw RMS {f(al.yaw_rms_deg, 'deg')},"
+        f" thrust sent vs logged {f(al.thrust_rms, '')}"
     )
 
 
@@ -291,17 +335,32 @@ def plot_overlay(
     fig, axes = plt.subplots(n, 1, figsize=(10, 2.4 * n), sharex=True)
     for k, name in enumerate(("roll", "pitch", "yaw")):
         ax = axes[k]
-        ax.plot(ap.t_sp[isp], ap.sp_deg[isp, k], color="C1", lw=1.0, label="autopilot set point")
-        ax.plot(ap.t_att[ia], ap.att_deg[ia, k], color="C0", lw=1.0, label="autopilot estimate")
-        ax.plot(tb, sp_c[:, k], "--", color="C3", lw=0.9, label="companion set point (sent)")
-        ax.plot(tb, att_c[:, k], ":", color="C2", lw=0.9, label="companion received attitude")
+        # Yaw: both sides in [-180, 180), the lines broken at the wrap.
+        fix = _break_wraps if k == 2 else np.asarray
+        ax.plot(
+            ap.t_sp[isp], fix(ap.sp_deg[isp, k]), color="C1", lw=1.0, label="autopilot set point"
+        )
+        ax.plot(
+            ap.t_att[ia], fix(ap.att_deg[ia, k]), color="C0", lw=1.0, label="autopilot estimate"
+        )
+        ax.plot(tb, fix(sp_c[:, k]), "--", color="C3", lw=0.9, label="companion set point (sent)")
+        ax.plot(tb, fix(att_c[:, k]), ":", color="C2", lw=0.9, label="companion received attitude")
         ax.set_ylabel(f"{name} (deg)")
         ax.grid(True, alpha=0.3)
     if ap.thrust is not None:
         ax = axes[3]
-        ax.plot(
-            ap.t_sp[isp], ap.thrust[isp], color="C1", lw=1.0, label="autopilot thrust set point"
-        )
+        t_th = ap.t_thrust if ap.t_thrust is not None else ap.t_sp
+        ith = (t_th >= lo) & (t_th <= hi)
+        ax.plot(t_th[ith], ap.thrust[ith], color="C1", lw=1.0, label=ap.thrust_label)
+        if ap.thrust_out is not None:
+            ax.plot(
+                t_th[ith],
+                ap.thrust_out[ith],
+                color="C0",
+                lw=0.8,
+                alpha=0.7,
+                label="autopilot throttle out, angle-boosted (CTUN.ThO)",
+            )
         ax.plot(tb, data.col("sp_thrust"), "--", color="C3", lw=0.9, label="companion thrust")
         ax.set_ylabel("thrust (0-1)")
         ax.grid(True, alpha=0.3)
