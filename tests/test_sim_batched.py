@@ -165,13 +165,21 @@ def test_slack_runs_are_flagged_for_the_scalar_engine() -> None:
 
 
 def test_montecarlo_engines_agree_and_unsupported_falls_back() -> None:
-    cfg = _cfg("paper_sim", "circle-noise", 6.0, ["scenario.steady_after=2.0"])
+    # The supervisor's hand-back checks off: every run is the batched engine's own (a run its
+    # screen flags is flown again on the scalar engine: tests/test_sim_abort_checks.py).
+    no_abort = ["supervisor.track_err_max_m=null", "supervisor.track_growth_s=null",
+                "supervisor.saturation_fraction=null", "supervisor.swing_max_deg=null",
+                "supervisor.vz_max_m_s.vehicle=null", "supervisor.vz_max_m_s.load=null",
+                "supervisor.tilt_abort_deg=90", "supervisor.geofence_min=[-1e3,-1e3,-1e3]",
+                "supervisor.geofence_max=[1e3,1e3,1e3]"]  # fmt: skip
+    cfg = _cfg("paper_sim", "circle-noise", 6.0, ["scenario.steady_after=2.0", *no_abort])
     st_b: dict = {}
     rb = run_montecarlo(cfg, 5, seed=2, progress=False, engine="batched", stats=st_b)
     rs = run_montecarlo(cfg, 5, seed=2, progress=False, engine="scalar")
     assert st_b["engine"] == "batched" and st_b["scalar_reruns"] == 0
     for a, b in zip(rb, rs):
         assert (a["seed"], a["failed"], a["reasons"]) == (b["seed"], b["failed"], b["reasons"])
+        assert a["would_abort"] == b["would_abort"]
         np.testing.assert_allclose(a["rmse_steady_m"], b["rmse_steady_m"], rtol=1e-9)
     rls = _cfg("robust", "circle-noise", 2.0, ["controller.thrust_gain.method=rls"])
     mocap = _cfg("robust", "circle-noise", 2.0, ["sim.measurement=mocap"])

@@ -41,6 +41,7 @@ def _clean(v: object) -> object:
 
 
 def main(args: argparse.Namespace) -> int:
+    from companion.sim.abort_checks import AbortMonitor, verdict_dict
     from companion.sim.metrics import compute_metrics
     from companion.sim.offline import simulate
     from companion.sim.scenarios import with_scenario
@@ -65,8 +66,12 @@ def main(args: argparse.Namespace) -> int:
         print(f"warning: {w}", file=sys.stderr)
     for n in loaded.notes if args.verbose else ():
         print(f"note: {n}", file=sys.stderr)
-    res = simulate(cfg, seed=args.seed)
+    mon = AbortMonitor(cfg)
+    res = simulate(cfg, seed=args.seed, monitor=mon)
     m = compute_metrics(res, steady_after=cfg.scenario.steady_after)
+    # What companion run's supervisor would have done with this run (the metrics fly it on).
+    m["would_abort"] = verdict_dict(mon)
+    m["notes"] = m["notes"] + mon.notes
     if args.log:
         from companion.sim.export import write_csv
 
@@ -89,6 +94,12 @@ def main(args: argparse.Namespace) -> int:
             f"{m['do_error_force_n']:.3f} N / {m['do_error_moment']:.3f} rad/s^2, "
             f"wall {m['wall_time_s']:.2f} s"
         )
+        wa = m["would_abort"]
+        if wa is not None:
+            print(
+                f"would_abort: companion run would hand this run back at t = {wa['t_s']:.2f} s "
+                f"({wa['check']}: {wa['reason']}); the metrics above fly on"
+            )
         for n in m["notes"]:
             print(f"note: {n}")
         if args.log:

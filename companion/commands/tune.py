@@ -306,7 +306,8 @@ def main(args: argparse.Namespace) -> int:
         + "".join(f", {sc}'s nominal steady RMSE / {m:g} m" for sc, m in nominal.items())
         + f" (capped at {args.fail_rmse:g} m); + {T.failure_cost(args.fail_rmse, args.target_p95):.4g}"
         f" per failed run (diverged, RMSE > {args.fail_rmse:g} m, "
-        "slack, tilt >= supervisor.tilt_abort_deg)"
+        "slack, tilt >= supervisor.tilt_abort_deg, or handed back by the runtime supervisor's "
+        "checks: would_abort)"
         + ("; <= 1: every target met" if args.target_p95 is not None or nominal else ""),
         f"best: {best.value:.4g} (trial {best.number} of {len(study.trials)}, "
         f"{len(done)} complete); the input's values: {first.value:.4g} (trial {first.number})",

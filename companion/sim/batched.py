@@ -39,6 +39,7 @@ import numpy as np
 from companion.config import Config
 from companion.model.schedule import sag_factor_at
 from companion.reference import engaged, make_reference
+from companion.sim.abort_checks import Screen
 
 _TINY = 1e-9
 
@@ -160,6 +161,9 @@ class BatchResult:
     wall_time_s: float
     p_L: np.ndarray | None = None  # (n_steps, N, 3), NaN after a run stopped
     thrust: np.ndarray | None = None  # (n_steps, N)
+    # Runs the runtime supervisor might hand back (companion.sim.abort_checks.Screen): the
+    # Monte Carlo flies them again on the scalar engine for the verdict.
+    maybe_abort: np.ndarray | None = None
 
 
 def _applied(fx, fy, fz, lim, project, td):  # noqa: ANN001, ANN202 - arrays
@@ -939,6 +943,7 @@ def simulate_batch(
     pl_rec = np.full((n_steps, N, 3), np.nan) if record else None
     th_rec = np.full((n_steps, N), np.nan) if record else None
     e_max = sc.max_error_m
+    screen = Screen(cfg, N, h)
     with np.errstate(all="ignore"):
         for k in range(n_steps):
             t = k * h
@@ -971,6 +976,7 @@ def simulate_batch(
             tdz = s["td"][2]
             tilt = np.degrees(np.arccos(np.clip(-tdz, -1.0, 1.0)))
             F, T, sat, bad = ctrl.step(s, r, h)
+            screen.step(s, r.p, sat, alive & ~bad)
             tilt_max = np.where(alive & ~bad, np.maximum(tilt_max, tilt), tilt_max)
             stop = alive & bad
             diverged |= stop
@@ -1021,4 +1027,5 @@ def simulate_batch(
         wall_time_s=time.perf_counter() - t0,
         p_L=pl_rec,
         thrust=th_rec,
+        maybe_abort=screen.flagged,
     )

@@ -4,8 +4,10 @@ Each run draws independent uniform factors in ``[1 - spread, 1 + spread]`` (defa
 truth plant's ``load_mass``, ``cable_length``, ``quad_mass`` and ``thrust_scale`` (the controller
 keeps its nominal model, ``vehicle``), and its own seed, which drives the measurement noise and the
 Dryden-like turbulence of ``plant.gust`` (companion.sim.offline.simulate). A run fails when it
-diverged, its steady RMSE (``t >= scenario.steady_after``) exceeds ``fail_rmse`` (0.2 m), or the
-cable went slack.
+diverged, its steady RMSE (``t >= scenario.steady_after``) exceeds ``fail_rmse`` (0.2 m), the
+cable went slack, or ``companion run`` would have handed it back (``would_abort``: the runtime
+supervisor's abort checks, companion.sim.abort_checks; the batched engine re-runs the runs its
+screen flags on the scalar engine, so the verdicts are the scalar ones).
 
 Parallel over processes with ``concurrent.futures`` and the ``spawn`` start method (safe on every
 platform, no fork of a threaded parent); the work item is a plain dict so pickling is cheap. With
@@ -115,6 +117,7 @@ def job_config(cfg_data: dict[str, Any], params: dict[str, float], noise_scale: 
 def run_one(item: tuple[Any, ...]) -> dict[str, Any]:
     """Worker: one closed-loop run of a sample (top-level, picklable, spawn-safe); ``item`` is
     ``(cfg_data, sample_data, fail_rmse[, params, noise_scale])``."""
+    from companion.sim.abort_checks import AbortMonitor, verdict_dict
     from companion.sim.metrics import compute_metrics
     from companion.sim.offline import simulate
 
@@ -122,11 +125,13 @@ def run_one(item: tuple[Any, ...]) -> dict[str, Any]:
     params, noise_scale = (item[3], item[4]) if len(item) > 3 else ({}, 1.0)
     s = Sample(**sample_data)
     cfg = apply_sample(job_config(cfg_data, params, noise_scale), s)
+    mon = AbortMonitor(cfg)
     try:
-        res = simulate(cfg, seed=s.seed)
+        res = simulate(cfg, seed=s.seed, monitor=mon)
         m = compute_metrics(res, steady_after=cfg.scenario.steady_after)
     except Exception as exc:  # noqa: BLE001 - a crashed run is a failed run, not a crashed tool
         m = {"rmse_steady_m": math.nan, "diverged": True, "slack": False, "notes": [repr(exc)]}
+    m["would_abort"] = verdict_dict(mon)
     return _outcome(s, m, fail_rmse)
 
 
@@ -156,6 +161,8 @@ def _outcome(s: Sample, m: dict[str, Any], fail_rmse: float) -> dict[str, Any]:
         reasons.append("rmse")
     if m["slack"]:
         reasons.append("slack")
+    if m.get("would_abort"):
+        reasons.append("would_abort")
     return {
         **asdict(s),
         "rmse_steady_m": rmse,
@@ -168,6 +175,7 @@ def _outcome(s: Sample, m: dict[str, Any], fail_rmse: float) -> dict[str, Any]:
         "diverged": bool(m["diverged"]),
         "failed": bool(reasons),
         "reasons": reasons,
+        "would_abort": m.get("would_abort"),
         "wall_time_s": m.get("wall_time_s", math.nan),
     }
 
@@ -214,7 +222,8 @@ def run_batch(item: tuple[Any, ...]) -> dict[str, Any]:
     wall = b.wall_time_s / max(len(ss), 1)
     out, reruns = [], 0
     for i, s in enumerate(ss):
-        if b.needs_scalar[i]:
+        # A slack cable, or a run the supervisor's screen flags: the scalar engine's verdict.
+        if b.needs_scalar[i] or (b.maybe_abort is not None and b.maybe_abort[i]):
             out.append(scalar(i))
             reruns += 1
             continue
@@ -367,10 +376,14 @@ def summarize(results: list[dict[str, Any]], fail_rmse: float = FAIL_RMSE_M) -> 
     def q(p: float) -> float | None:
         return float(np.percentile(fin, p)) if fin.size else None
 
-    reasons: dict[str, int] = {"diverged": 0, "rmse": 0, "slack": 0}
+    reasons: dict[str, int] = {"diverged": 0, "rmse": 0, "slack": 0, "would_abort": 0}
+    checks: dict[str, int] = {}
     for r in results:
         for k in r["reasons"]:
             reasons[k] = reasons.get(k, 0) + 1
+        wa = r.get("would_abort")
+        if wa:
+            checks[wa["check"]] = checks.get(wa["check"], 0) + 1
     return {
         "runs": len(results),
         "median_rmse_steady_m": q(50),
@@ -378,6 +391,7 @@ def summarize(results: list[dict[str, Any]], fail_rmse: float = FAIL_RMSE_M) -> 
         "max_rmse_steady_m": float(fin.max()) if fin.size else None,
         "failures": int(sum(r["failed"] for r in results)),
         "failure_reasons": reasons,
+        "would_abort_checks": checks,
         "fail_rmse_m": fail_rmse,
         "slack_runs": int(sum(r["slack"] for r in results)),
         "mean_saturated_fraction": float(np.nanmean([r["saturated_fraction"] for r in results]))
@@ -401,10 +415,18 @@ def format_table(summary: dict[str, Any], label: str = "") -> str:
         (
             "failures",
             f"{summary['failures']} (diverged {rs.get('diverged', 0)}, RMSE > "
-            f"{summary['fail_rmse_m']:g} m {rs.get('rmse', 0)}, slack {rs.get('slack', 0)})",
+            f"{summary['fail_rmse_m']:g} m {rs.get('rmse', 0)}, slack {rs.get('slack', 0)}, "
+            f"companion run would hand back {rs.get('would_abort', 0)})",
         ),
         ("mean saturated fraction", f(summary["mean_saturated_fraction"])),
     ]
+    if summary.get("would_abort_checks"):
+        rows.append(
+            (
+                "would hand back on",
+                ", ".join(f"{k} {v}" for k, v in sorted(summary["would_abort_checks"].items())),
+            )
+        )
     w = max(len(k) for k, _ in rows)
     head = [f"Monte Carlo {label}".rstrip()] if label else []
     return "\n".join(head + [f"{k:<{w}}  {v}" for k, v in rows])

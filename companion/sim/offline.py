@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import random
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,7 +29,7 @@ from companion.model.inner_loop.base import AttitudeTarget
 from companion.model.plant import SlungLoadPlant
 from companion.reference import engaged, make_reference
 from companion.runtime.estimation import Estimator, thrust_dir_of
-from companion.types import SlungState
+from companion.types import ControlCommand, SlungState
 
 
 @dataclass
@@ -113,9 +114,13 @@ def _mocap_state(
 
 
 def simulate(
-    cfg: Config, seed: int | None = None, controller: Controller | None = None
+    cfg: Config,
+    seed: int | None = None,
+    controller: Controller | None = None,
+    monitor: Callable[[float, SlungState, ControlCommand], None] | None = None,
 ) -> SimResult:
-    """One closed-loop run of ``cfg.scenario``; ``controller`` overrides the configured one."""
+    """One closed-loop run of ``cfg.scenario``; ``controller`` overrides the configured one;
+    ``monitor`` sees each cycle's state and command (companion.sim.abort_checks.AbortMonitor)."""
     sc, plant_cfg = cfg.scenario, cfg.plant
     h = 1.0 / cfg.sim.control_rate
     n_steps = int(round(sc.duration / h))
@@ -205,6 +210,8 @@ def simulate(
             diverged = True
             notes.append(f"t={t:.2f}s: {exc}")
             break
+        if monitor is not None:
+            monitor(t, state, cmd)
 
         # Truth of the lumped disturbances (observer frame), before the plant moves.
         if plant.slack:
