@@ -12,19 +12,13 @@ The control math lives in the pure modules; this module only moves data and keep
 
 Before anything is streamed, :meth:`Runtime._preflight` checks the autopilot's set-up: it requests
 ``mavlink.message_rates`` on the link (MAV_CMD_SET_MESSAGE_INTERVAL), reads the parameters the
-thrust model and the hand-over depend on (:data:`PREFLIGHT_PARAMS`), and refuses to engage (one
-``error:`` line naming the parameter and the value to set, exit 2) when ArduPilot's
-GUID_OPTIONS lacks bit 3, ATC_ANGLE_BOOST is on with ``thrust_model.angle_boost: refuse``, no
-hover throttle is known, or ATTITUDE_QUATERNION does not arrive at ``mavlink.attitude_min_rate_hz``.
-With mocap forwarding on (``forward.enabled``) it also reads the estimator's sources
-(:data:`FORWARD_PARAMS`) and refuses unless the estimator fuses the forwarded pose: ArduPilot
-EK3_SRC1_POSXY / VELXY / POSZ / YAW = 6 (ExternalNav, AP_NavEKF_Source.cpp) and VISO_TYPE != 0
-(AP_VisualOdom.cpp; 0 = None); PX4 EKF2_EV_CTRL bits 0, 1, 3 (horizontal position, vertical
-position, yaw; params_external_vision.yaml) and EKF2_HGT_REF = 3 (Vision). An ArduPilot without
-GPS (GPS1_TYPE, or GPS_TYPE before 4.6, = 0 in AP_GPS_Params.cpp; or no 3D fix in GPS_RAW_INT)
-has no EKF origin, so nothing local can be turned into a location and home cannot be set: the
-preflight then sends SET_GPS_GLOBAL_ORIGIN at ``forward.origin`` and, after it, MAV_CMD_DO_SET_HOME
-(COMMAND_INT) at the same point (``Copter::set_home`` fails until an origin exists).
+thrust model and the hand-over depend on (:data:`~companion.runtime.preflight.PREFLIGHT_PARAMS`,
+and :data:`~companion.runtime.preflight.FORWARD_PARAMS` with mocap forwarding on), and applies the
+rules of companion.runtime.preflight to them (one ``error:`` line naming the parameter and the
+value to set, exit 2, on a refusal); it refuses as well when ATTITUDE_QUATERNION does not arrive at
+``mavlink.attitude_min_rate_hz``. With forwarding on, an ArduPilot without GPS gets its EKF
+origin and home from companion.runtime.forwarding.set_origin, and each new mocap frame goes to
+the estimator through its Forwarder.
 Afterwards a missing or stale measured attitude keeps the flight from engaging (state machine
 health "wait" with the reason).
 Extension points (watchdog pings, gain reload, telemetry): ``on_cycle`` / ``on_transition`` hook
@@ -48,13 +42,14 @@ from typing import Any
 from companion.config import Config
 from companion.control.base import Controller, make_controller
 from companion.control.setpoint import SetpointConverter
-from companion.mavlink.streams import RESULT_NAMES
 from companion.mocap.lockstep import SimClock, encode_ack
 from companion.reference import Blended, Offset, Reference, make_reference
 from companion.types import ControlCommand, Quat, RefPoint, Vec3
 
 from .estimation import Estimate, Estimator, cable_tension, thrust_dir_of
 from .flightlog import CycleRecord, FlightLog, summary_line
+from .forwarding import Forwarder, set_origin
+from .preflight import FORWARD_PARAMS, PREFLIGHT_PARAMS, attitude_hint, check_setup
 from .statemachine import (
     CONTROL,
     HOLD,
@@ -78,40 +73,7 @@ EXIT_ABORT = 3  # the flight ended in an abort (handed back)
 MAX_DT_PERIODS = 3.0
 # The clock loop's final stretch before a deadline is slept without the event loop (see below).
 SPIN_S = 0.0011
-GUID_OPTIONS_THRUST_BIT = 8  # ArduPilot: attitude-target thrust is thrust, not a climb rate
-
 DRY_RUN_HOVER_THROTTLE = 0.5  # a dry run without thrust_model.hover_throttle logs against it
-
-# Read from the autopilot at start and logged; the first of each list is the hover throttle.
-PREFLIGHT_PARAMS: dict[str, tuple[str, ...]] = {
-    "px4": ("MPC_THR_HOVER", "THR_MDL_FAC", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "NAV_RCL_ACT",
-            "COM_RCL_EXCEPT"),
-    "ardupilot": ("MOT_THST_HOVER", "GUID_OPTIONS", "GUID_TIMEOUT", "ATC_ANGLE_BOOST",
-                  "MOT_THST_EXPO", "MOT_SPIN_MIN", "MOT_SPIN_MAX", "MOT_HOVER_LEARN"),
-}  # fmt: skip
-# PX4 offboard-loss actions: COM_OBL_RC_ACT (Failsafe::fromOffboardLossActParam) and, when the
-# fallback needs manual control and there is none, NAV_RCL_ACT (fromNavDllOrRclActParam);
-# src/modules/commander/failsafe/failsafe.cpp.
-PX4_OBL_ACTIONS = {0: "posctl", 1: "altctl", 2: "stabilized", 3: "rtl", 4: "land", 5: "hold",
-                   6: "terminate", 7: "disarm"}  # fmt: skip
-# NAV_RCL_ACT (commander_params.c, PX4 main 2026-03): 0 disabled, 1 hold, 2 return, 3 land,
-# 5 terminate, 6 disarm.
-PX4_RCL_ACTIONS = {0: "no action", 1: "hold", 2: "rtl", 3: "land", 5: "terminate", 6: "disarm"}
-# Read as well when mocap is forwarded: the estimator's sources (and ArduPilot's GPS).
-FORWARD_PARAMS: dict[str, tuple[str, ...]] = {
-    "px4": ("EKF2_EV_CTRL", "EKF2_HGT_REF"),
-    "ardupilot": ("EK3_SRC1_POSXY", "EK3_SRC1_VELXY", "EK3_SRC1_POSZ", "EK3_SRC1_YAW",
-                  "VISO_TYPE"),
-}  # fmt: skip
-ARDUPILOT_EXTNAV = 6  # AP_NavEKF_Source::SourceXY/SourceZ/SourceYaw::EXTNAV
-ARDUPILOT_SOURCE_NAMES = {0: "None", 1: "Baro/Compass", 2: "RangeFinder/GPS yaw", 3: "GPS",
-                          4: "Beacon", 5: "OpticalFlow", 6: "ExternalNav", 7: "WheelEncoder",
-                          8: "GSF"}  # fmt: skip
-PX4_EV_REQUIRED = 1 | 2 | 8  # EKF2_EV_CTRL: horizontal position, vertical position, yaw
-PX4_HGT_REF_VISION = 3  # EKF2_HGT_REF: 0 baro, 1 GNSS, 2 range, 3 vision
-GPS_FIX_3D = 3  # GPS_RAW_INT fix_type GPS_FIX_TYPE_3D_FIX
-MAV_CMD_DO_SET_HOME = 179
-MAV_FRAME_GLOBAL = 0  # altitude AMSL
 
 
 class StartupError(Exception):
@@ -219,7 +181,7 @@ class Runtime:
         self._preflight_started = False
         fwd = cfg.forward
         self._forward_period = 1.0 / fwd.rate_hz if fwd.enabled and not self.dry_run else None
-        self._t_forward = -math.inf
+        self.forwarder = Forwarder(cfg) if self._forward_period is not None else None
 
     # -- construction ----------------------------------------------------------------------------
     def _default_log_path(self) -> Path:
@@ -422,9 +384,12 @@ class Runtime:
                 f"{k}={'?' if v is None else f'{v:g}'}" for k, v in self.autopilot_params.items()
             ),
         )
-        why = self._check_setup(ap)
-        if why is not None:
-            self.refusal = why
+        setup = check_setup(ap, self.autopilot_params, cfg, self._forward_period is not None)
+        self.angle_boost_active = setup.angle_boost_active
+        self.ap_hover_throttle = setup.ap_hover_throttle
+        self.autopilot_fallback = setup.autopilot_fallback
+        if setup.refusal is not None:
+            self.refusal = setup.refusal
             return
         # The measured attitude must arrive, at the configured minimum rate.
         deadline = t0 + cfg.mavlink.stream_timeout_s
@@ -433,11 +398,11 @@ class Runtime:
             if reason is None:
                 break
             if self.clock() >= deadline:
-                self.refusal = f"{reason}; {self._attitude_hint(ap)}. Refusing to engage"
+                self.refusal = f"{reason}; {attitude_hint(ap)}. Refusing to engage"
                 return
             await asyncio.sleep(0.05)
         if self._forward_period is not None and ap == "ardupilot":
-            await self._set_origin()
+            self.ekf_origin = await set_origin(fwd, link, self.autopilot_params)
         for name, st in link.stream_stats().items():
             if st["requested_hz"] is not None or st["received"]:
                 log.info(
@@ -449,206 +414,6 @@ class Runtime:
                 )
         self.converter = self.make_converter(cfg)
         self.preflight_ok = True
-
-    def _check_ekf_sources(self, ap: str) -> str | None:
-        """With mocap forwarded: the first estimator source that does not fuse it, as a refusal
-        naming the parameter, its value and the value to set."""
-        p = self.autopilot_params
-        for name in FORWARD_PARAMS[ap]:
-            if p.get(name) is None:
-                return (
-                    f"{'ArduPilot' if ap == 'ardupilot' else 'PX4'} did not answer reading {name} "
-                    "(forward.enabled: the estimator must fuse the mocap pose); refusing to engage"
-                )
-        tail = (
-            " and retry (or forward.check_ekf_sources: false for a deliberately mixed set-up). "
-            "Refusing to engage"
-        )
-        if ap == "ardupilot":
-            for name in FORWARD_PARAMS[ap][:4]:
-                v = int(p[name])  # type: ignore[arg-type]
-                if v != ARDUPILOT_EXTNAV:
-                    what = ARDUPILOT_SOURCE_NAMES.get(v, "unknown")
-                    return (
-                        f"ArduPilot {name} = {v} ({what}) but mocap is forwarded (forward.enabled):"
-                        f" EKF3 would not use it; set {name} = {ARDUPILOT_EXTNAV} (ExternalNav)"
-                        + tail
-                    )
-            if int(p["VISO_TYPE"]) == 0:  # type: ignore[arg-type]
-                return (
-                    "ArduPilot VISO_TYPE = 0 (None) but mocap is forwarded (forward.enabled): the "
-                    "pose messages are dropped; set VISO_TYPE = 1 (MAVLink)" + tail
-                )
-            return None
-        ev = int(p["EKF2_EV_CTRL"])  # type: ignore[arg-type]
-        if ev & PX4_EV_REQUIRED != PX4_EV_REQUIRED:
-            return (
-                f"PX4 EKF2_EV_CTRL = {ev} but mocap is forwarded (forward.enabled): EKF2 must "
-                "fuse its horizontal and vertical position and yaw (bits 0, 1, 3); set "
-                f"EKF2_EV_CTRL = {ev | PX4_EV_REQUIRED}" + tail
-            )
-        hgt = int(p["EKF2_HGT_REF"])  # type: ignore[arg-type]
-        if hgt != PX4_HGT_REF_VISION:
-            return (
-                f"PX4 EKF2_HGT_REF = {hgt} but mocap is forwarded (forward.enabled): the height "
-                f"reference must be the mocap; set EKF2_HGT_REF = {PX4_HGT_REF_VISION} (Vision, "
-                "needs a reboot)" + tail
-            )
-        return None
-
-    def _no_gps(self) -> str | None:
-        """Why ArduPilot has no GPS position (so no EKF origin of its own); None if it has one."""
-        p = self.autopilot_params
-        for name in ("GPS1_TYPE", "GPS_TYPE"):
-            if p.get(name) is not None:
-                if int(p[name]) == 0:  # type: ignore[arg-type]
-                    return f"{name} = 0"
-                break
-        fix = self.link.gps_fix_type
-        if fix is None or fix < GPS_FIX_3D:
-            return "no GPS_RAW_INT" if fix is None else f"GPS_RAW_INT fix_type {fix} (no 3D fix)"
-        return None
-
-    async def _set_origin(self) -> None:
-        """SET_GPS_GLOBAL_ORIGIN, then MAV_CMD_DO_SET_HOME at the same point, when ArduPilot has
-        no GPS (``forward.set_origin``); the outcome goes to the log and the summary."""
-        fwd, link = self.cfg.forward, self.link
-        if fwd.set_origin == "never":
-            why = None
-        elif fwd.set_origin == "always":
-            why = "forward.set_origin: always"
-        else:
-            why = self._no_gps()
-        if why is None:
-            why_not = "forward.set_origin: never" if fwd.set_origin == "never" else "GPS present"
-            self.ekf_origin = {"sent": False, "why": why_not}
-            log.info("EKF origin: not sent (%s)", why_not)
-            return
-        o = fwd.origin
-        link.send_set_gps_global_origin(o.lat_deg, o.lon_deg, o.alt_m)
-        res = await link.command_int(
-            MAV_CMD_DO_SET_HOME,
-            MAV_FRAME_GLOBAL,
-            (0.0, 0.0, 0.0, 0.0),
-            round(o.lat_deg * 1e7),
-            round(o.lon_deg * 1e7),
-            o.alt_m,
-            timeout=1.5,
-        )
-        home = "no answer" if res is None else RESULT_NAMES.get(res.result, str(res.result))
-        self.ekf_origin = {"sent": True, "why": why, "lat_deg": o.lat_deg, "lon_deg": o.lon_deg,
-                           "alt_m": o.alt_m, "home": home}  # fmt: skip
-        log.info(
-            "EKF origin and home sent at %.7f, %.7f, %.1f m AMSL (%s); DO_SET_HOME: %s",
-            o.lat_deg,
-            o.lon_deg,
-            o.alt_m,
-            why,
-            home,
-        )
-        if home != "ACCEPTED":
-            log.warning("ArduPilot did not accept MAV_CMD_DO_SET_HOME (%s): home is unset", home)
-
-    def _check_setup(self, ap: str) -> str | None:
-        """The first thing wrong with the autopilot's parameters, as a refusal; None when fine."""
-        p, tm = self.autopilot_params, self.cfg.thrust_model
-        if self._forward_period is not None and self.cfg.forward.check_ekf_sources:
-            why = self._check_ekf_sources(ap)
-            if why is not None:
-                return why
-        if ap == "ardupilot":
-            guid = p.get("GUID_OPTIONS")
-            if guid is None:
-                return (
-                    "ArduPilot did not answer reading GUID_OPTIONS; refusing to engage (attitude-"
-                    "target thrust would be a climb rate unless bit 3 is set)"
-                )
-            if not int(guid) & GUID_OPTIONS_THRUST_BIT:
-                return (
-                    f"ArduPilot GUID_OPTIONS = {int(guid)} lacks bit 3 (value 8): thrust would be "
-                    f"read as a climb rate; set GUID_OPTIONS = {int(guid) | 8} and retry. "
-                    "Refusing to engage"
-                )
-            log.info("GUID_OPTIONS = %d: thrust is thrust", int(guid))
-            boost = p.get("ATC_ANGLE_BOOST")
-            if boost is None:
-                return (
-                    "ArduPilot did not answer reading ATC_ANGLE_BOOST (1 = the throttle is "
-                    "multiplied by 1/cos(tilt)); refusing to engage without knowing it"
-                )
-            if int(boost) != 0:
-                if tm.angle_boost == "refuse":
-                    return (
-                        f"ArduPilot ATC_ANGLE_BOOST = {int(boost)} multiplies the thrust by "
-                        "1/cos(tilt) and thrust_model.angle_boost is 'refuse': set "
-                        "ATC_ANGLE_BOOST = 0 (or thrust_model.angle_boost: compensate). "
-                        "Refusing to engage"
-                    )
-                self.angle_boost_active = True
-                log.info("ATC_ANGLE_BOOST = %d: sending throttle x cos(tilt)", int(boost))
-            else:
-                log.info("ATC_ANGLE_BOOST = 0: throttle sent as is")
-        hover_name = PREFLIGHT_PARAMS[ap][0]
-        hov = p.get(hover_name)
-        if hov is not None and not 0.0 < hov < 1.0:
-            log.warning("%s = %g is not a throttle in (0, 1): ignored", hover_name, hov)
-            hov = None
-        if tm.hover_throttle is not None:
-            if hov is not None and abs(hov - tm.hover_throttle) > 0.1 * tm.hover_throttle:
-                log.warning(
-                    "thrust_model.hover_throttle %g overrides %s = %g (%+.0f %%)",
-                    tm.hover_throttle,
-                    hover_name,
-                    hov,
-                    100 * (hov / tm.hover_throttle - 1),
-                )
-            log.info("hover throttle %g from thrust_model.hover_throttle", tm.hover_throttle)
-        elif hov is None:
-            return (
-                f"thrust_model.hover_throttle is not set and the autopilot did not give "
-                f"{hover_name}: set thrust_model.hover_throttle (the throttle that holds the "
-                "vehicle with its load). Refusing to engage"
-            )
-        elif tm.kind == "linear":
-            self.ap_hover_throttle = hov
-            log.info("hover throttle %g from the autopilot's %s", hov, hover_name)
-        if ap == "px4":
-            self.autopilot_fallback = self._px4_fallback()
-            log.info("offboard loss: %s", self.autopilot_fallback)
-            obl, rcl = p.get("COM_OBL_RC_ACT"), p.get("NAV_RCL_ACT")
-            if obl is not None and int(obl) in (0, 1, 2) and rcl is not None and int(rcl) == 0:
-                # Without RC the manual fallback becomes NAV_RCL_ACT; 0 = no action: PX4 stays
-                # in OFFBOARD flying the last set point (seen in SITL: 51 m away, climbing).
-                return (
-                    f"PX4 COM_OBL_RC_ACT = {int(obl)} falls back to NAV_RCL_ACT when there is no "
-                    "RC, and NAV_RCL_ACT = 0 takes no action: after an offboard loss PX4 would "
-                    "keep flying the last set point. Set COM_OBL_RC_ACT = 5 (Hold) or "
-                    "NAV_RCL_ACT = 1 (Hold). Refusing to engage"
-                )
-        elif p.get("GUID_TIMEOUT") is not None:
-            self.autopilot_fallback = (
-                f"GUIDED holds position after GUID_TIMEOUT = {p['GUID_TIMEOUT']:g} s "
-                "without attitude targets"
-            )
-        return None
-
-    def _px4_fallback(self) -> str:
-        p = self.autopilot_params
-        loss_t, obl, rcl = p.get("COM_OF_LOSS_T"), p.get("COM_OBL_RC_ACT"), p.get("NAV_RCL_ACT")
-        after = "?" if loss_t is None else f"{loss_t:g}"
-        obl_s = "?" if obl is None else PX4_OBL_ACTIONS.get(int(obl), f"unknown({int(obl)})")
-        rcl_s = "?" if rcl is None else PX4_RCL_ACTIONS.get(int(rcl), f"unknown({int(rcl)})")
-        manual = obl is not None and int(obl) in (0, 1, 2)
-        return (
-            f"after COM_OF_LOSS_T = {after} s without set points PX4 switches to {obl_s} "
-            f"(COM_OBL_RC_ACT = {'?' if obl is None else int(obl)})"
-            + (
-                f", or to {rcl_s} (NAV_RCL_ACT = {'?' if rcl is None else int(rcl)}) "
-                "when there is no RC"
-                if manual
-                else ""
-            )
-        )
 
     def _attitude_problem(self, now: float) -> str | None:
         """Why the measured attitude is missing or stale (None: arriving fast enough)."""
@@ -674,19 +439,6 @@ class Runtime:
         if rate < min_rate:
             return f"{head}: measured {rate:.1f} Hz"
         return None
-
-    @staticmethod
-    def _attitude_hint(ap: str) -> str:
-        if ap == "ardupilot":
-            return (
-                "ArduPilot sends it only when asked with MAV_CMD_SET_MESSAGE_INTERVAL on this "
-                "link: check that the link carries MAVLink both ways (SERIALn_PROTOCOL = 2) and "
-                "that mavlink.message_rates asks for ATTITUDE_QUATERNION"
-            )
-        return (
-            "PX4 streams it at 50 Hz on a link in Onboard mode: set MAV_n_MODE = 2 (Onboard) "
-            "for this link, or ask for it in mavlink.message_rates"
-        )
 
     # -- the cycle ---------------------------------------------------------------------------------
     def _fresh_attitude(self, now: float) -> Quat | None:
@@ -844,8 +596,8 @@ class Runtime:
         rec.cycle_ms = (t_sent - now) * 1e3
         if link is not None:
             rec.ap_boot_ms = link.autopilot_boot_ms(now)
-        if new_frame and self._forward_period is not None:
-            self._forward(now, frame, st)
+        if new_frame and self.forwarder is not None:
+            self.forwarder.send(link, now, frame, st)
         if self.pending_flags:
             rec.flags = "|".join(f for f in (rec.flags, *self.pending_flags) if f)
             self.pending_flags.clear()
@@ -860,26 +612,6 @@ class Runtime:
         for cb in self.on_cycle:
             cb(rec)
         return rec
-
-    def _forward(self, now: float, frame: Any, st: Any) -> None:
-        """The vehicle's mocap pose to the autopilot's estimator, at ``forward.rate_hz``."""
-        veh = frame.vehicle
-        if veh is None or not veh.valid or now - self._t_forward < self._forward_period:
-            return
-        # Advance the schedule by one period rather than to "now": sends wait for the next cycle,
-        # and restarting from "now" would lower the rate (30 Hz at a 100 Hz loop gave 25 Hz).
-        nxt = self._t_forward + self._forward_period
-        self._t_forward = nxt if now - nxt < self._forward_period else now
-        link, fwd = self.link, self.cfg.forward
-        # Stamp with the exposure (receive) time on the companion's boot clock, not the send time.
-        usec = max(0, int(link.time_boot_ms() * 1000 - (now - frame.t_recv) * 1e6))
-        if fwd.message == "odometry":
-            v = st.v_Q if st is not None else None
-            # ArduPilot takes ODOMETRY only in LOCAL_FRD / BODY_FRD (spec mavlink.md).
-            frame_id = "local_frd" if self.cfg.mavlink.autopilot == "ardupilot" else fwd.frame
-            link.send_odometry(usec, veh.p, veh.quat, v, frame=frame_id)
-        else:
-            link.send_vision_position_estimate(usec, veh.p, veh.quat)
 
     # -- loops -----------------------------------------------------------------------------------
     async def _clock_loop(self) -> None:
