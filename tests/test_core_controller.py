@@ -8,7 +8,8 @@ import pytest
 
 from companion.config import load_config
 from companion.config.core import Limits
-from companion.control.base import make_controller, saturate_force
+from companion.control.base import saturate_force
+from companion.control.factory import make_controller
 from companion.control.proposed import CompositeBackstepping
 from companion.model.plant import SlungLoadPlant
 from companion.types import RefPoint, SlungState

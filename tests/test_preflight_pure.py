@@ -89,3 +89,20 @@ def test_the_runtime_holds_no_set_up_rule_of_its_own() -> None:
     for name in ("_check_setup", "_check_ekf_sources", "_no_gps", "_px4_fallback", "_forward",
                  "_set_origin", "_attitude_hint"):  # fmt: skip
         assert not hasattr(Runtime, name), name
+
+
+def test_no_controller_imports_its_factory_back() -> None:
+    """The factory is companion.control.factory: the base module imports no controller."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, companion.control.base as b;"
+        "print(sorted(m for m in sys.modules if m.startswith('companion.control.')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "['companion.control.base']", out.stdout
+    from companion.control import base, factory
+
+    assert base.make_controller is factory.make_controller  # old imports keep working
+    assert factory.CONTROLLERS == ("proposed", "no-do", "quad")

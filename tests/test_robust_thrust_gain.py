@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytest
 
 from companion.config import load_config
-from companion.control.base import make_controller
+from companion.control.factory import make_controller
 from companion.sim.metrics import compute_metrics
 from companion.sim.offline import simulate
 from companion.sim.scenarios import with_scenario

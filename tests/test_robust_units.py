@@ -6,7 +6,7 @@ import random
 
 from companion.config import load_config
 from companion.config.core import ObserverConfig, PrefilterConfig
-from companion.control.base import make_controller
+from companion.control.factory import make_controller
 from companion.control.observers import FiniteTimeObserver
 from companion.control.prefilter import LoadStateFilter, steady_state_gain
 from companion.types import RefPoint, SlungState

@@ -46,7 +46,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 import numpy as np  # noqa: E402
 
 from companion.config import load_config  # noqa: E402
-from companion.control.base import make_controller  # noqa: E402
+from companion.control.factory import make_controller  # noqa: E402
 from companion.model.plant import SlungLoadPlant  # noqa: E402
 from companion.reference import make_reference  # noqa: E402
 from companion.sim.scenarios import with_scenario  # noqa: E402

@@ -1,4 +1,5 @@
-"""The controller interface, the factory by name, and the force saturation shared by all.
+"""The controller interface and the force saturation shared by all (the factory by name is
+companion.control.factory).
 
 Every controller has ``reset(state, ref)`` (bumpless: filters start at their inputs unless the
 paper's zero initialisation is configured) and ``step(state, ref, dt) -> ControlCommand``.
@@ -9,7 +10,6 @@ from __future__ import annotations
 import math
 from typing import Protocol
 
-from companion.config import Config
 from companion.config.core import Limits
 from companion.types import ControlCommand, RefPoint, SlungState, Vec3
 
@@ -49,18 +49,11 @@ def saturate_force(F: Vec3, limits: Limits) -> tuple[Vec3, bool]:
     return (fx, fy, -up), sat
 
 
-def make_controller(cfg: Config) -> Controller:
-    """The controller named by ``cfg.controller.type``: 'proposed', 'no-do' or 'quad'."""
-    kind = cfg.controller.type
-    if kind in ("proposed", "no-do"):
-        from .proposed import CompositeBackstepping
+def __getattr__(name: str) -> object:
+    """``make_controller`` and ``CONTROLLERS`` lived here; they are companion.control.factory's
+    now (so that no controller module imports its own factory back). Old imports still work."""
+    if name in ("make_controller", "CONTROLLERS"):
+        from . import factory
 
-        return CompositeBackstepping(cfg, observers=(kind == "proposed"))
-    if kind == "quad":
-        from .quad import QuadBaseline
-
-        return QuadBaseline(cfg)
-    raise ValueError(f"unknown controller {kind!r}")
-
-
-CONTROLLERS = ("proposed", "no-do", "quad")
+        return getattr(factory, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -40,7 +40,8 @@ from pathlib import Path
 from typing import Any
 
 from companion.config import Config
-from companion.control.base import Controller, make_controller
+from companion.control.base import Controller
+from companion.control.factory import make_controller
 from companion.control.setpoint import SetpointConverter
 from companion.mocap.lockstep import SimClock, encode_ack
 from companion.reference import Blended, Offset, Reference, make_reference

@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.config import Config
-from companion.control.base import Controller, make_controller
+from companion.control.base import Controller
+from companion.control.factory import make_controller
 from companion.control.setpoint import SetpointConverter
 from companion.model.airframe import Airframe
 from companion.model.inner_loop.base import AttitudeTarget
