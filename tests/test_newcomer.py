@@ -118,3 +118,34 @@ def test_default_study_names_the_config_and_scenarios() -> None:
     assert (
         default_study("configs/my prof.yaml", ["circle", "x/hover.yaml"]) == "my_prof-circle-hover"
     )
+
+
+# -- item 6: the README as a front page --------------------------------------------------------------
+
+
+def test_readme_is_a_front_page_whose_links_resolve() -> None:
+    import re
+
+    text = (ROOT / "README.md").read_text()
+    assert len(text.splitlines()) < 250
+    # The two quick-start commands, exactly.
+    assert (
+        "python -m pip install -e . && companion demo                         # fly the simulated"
+        " vehicle (SITL-style, ~20 s)\n"
+        "python -m pip install -e '.[test]' && python -m pytest -q            # the tests (what CI"
+        " runs)\n"
+    ) in text
+    for section in ("## Quick start", "## The commands", "## Architecture", "## Headline numbers",
+                    "## Flying real firmware"):  # fmt: skip
+        assert section in text, section
+    links = re.findall(r"\]\(([^)#]+)\)", text)
+    assert len(links) >= 10
+    for link in links:
+        assert (ROOT / link).is_file(), link
+    # What moved out is on a linked page.
+    for page, what in (("docs/paper.md", "### Case 3: circle with noise"),
+                       ("docs/robust_profile.md", "thrust gain"),
+                       ("docs/tuning.md", "On a cluster"),
+                       ("docs/performance.md", "python tools/bench.py --latency"),
+                       ("docs/known_limits.md", "Vicon UDP layout")):  # fmt: skip
+        assert page in links and what in (ROOT / page).read_text(), (page, what)
