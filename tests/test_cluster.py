@@ -173,5 +173,5 @@ def test_tune_objective_on_the_cluster_equals_local(scheduler: str) -> None:
 def test_unreachable_scheduler_is_a_clear_error(capsys) -> None:
     argv = ["montecarlo", "--config", "robust", "--runs", "1", "--no-progress",
             "--scheduler", f"tcp://127.0.0.1:{_free_port()}"]  # fmt: skip
-    assert cli(argv + ["--set", "scenario.duration=1"]) == 2
+    assert cli(argv + ["--set", "scenario.duration=1", "--set", "scenario.steady_after=0.5"]) == 2
     assert "cannot reach the Dask scheduler" in capsys.readouterr().err

@@ -149,3 +149,36 @@ def test_readme_is_a_front_page_whose_links_resolve() -> None:
                        ("docs/performance.md", "python tools/bench.py --latency"),
                        ("docs/known_limits.md", "Vicon UDP layout")):  # fmt: skip
         assert page in links and what in (ROOT / page).read_text(), (page, what)
+
+
+# -- item 9: what else a newcomer hit ----------------------------------------------------------------
+
+
+def test_a_shortened_run_without_a_steady_window_is_a_clear_error(capsys) -> None:  # noqa: ANN001
+    """``--set scenario.duration=3`` left the default steady window (t >= 5 s) empty: every run
+    "failed" on an RMSE of nan. Now montecarlo and tune say so (exit 2), sim warns."""
+    from companion.cli import main as cli
+
+    short = ["--no-progress", "--set", "scenario.duration=3"]
+    assert cli(["montecarlo", "--runs", "2", *short]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "scenario.steady_after 5 s" in err
+    assert cli(["montecarlo", "--runs", "1", *short, "--set", "scenario.steady_after=1"]) == 0
+    capsys.readouterr()
+    assert cli(["tune", "--trials", "1", *short]) == 2
+    assert "no steady window" in capsys.readouterr().err
+    assert cli(["sim", "--duration", "3"]) == 0
+    assert "warning: scenario.steady_after 5 s is not before" in capsys.readouterr().err
+
+
+def test_replay_takes_a_vehicle_preset_for_a_deployment_config(demo_log: Path) -> None:
+    """The deployments leave vehicle.quad_mass to the vehicle: replaying a demo log with
+    px4_mocap needs the preset the demo flew, as check-config and sim take it."""
+    res = _cli("replay", str(demo_log), "--config", "px4_mocap")
+    assert res.returncode == 2 and "vehicle.quad_mass" in res.stderr
+    res = _cli("replay", str(demo_log), "--config", "px4_mocap", "--vehicle-preset", "px4-sih",
+               "--json")  # fmt: skip
+    assert res.returncode == 0, res.stderr[-2000:]
+    rep = json.loads(res.stdout)
+    # The demo flew px4_mocap's controller on the px4-sih preset: the same commands.
+    assert rep["replayed"] > 400 and rep["F"]["rms"] < 0.01

@@ -288,7 +288,8 @@ def test_tune_a_deployment_profile_on_its_vehicle_preset(tmp_path, capsys) -> No
     argv = ["tune", "--config", "px4_mocap", "--vehicle-preset", "px4-sih", "--scenario",
             "circle-noise", "--trials", "2", "--batch", "2", "--runs", "1", "--params", "k_p",
             "--storage", f"sqlite:///{tmp_path / 't.db'}", "--study", "p", "--out", str(out),
-            "--no-progress", "--json", "--set", "scenario.duration=1.5"]  # fmt: skip
+            "--no-progress", "--json", "--set", "scenario.duration=1.5",
+            "--set", "scenario.steady_after=0.5"]  # fmt: skip
     assert cli(argv) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["trials"] == 2

@@ -95,7 +95,7 @@ def main(args: argparse.Namespace) -> int:
         run_montecarlo,
         timed,
     )
-    from companion.sim.scenarios import with_scenario
+    from companion.sim.scenarios import steady_window_problem, with_scenario
 
     if args.runs < 1 or args.workers < 1:
         print("error: --runs and --workers must be >= 1", file=sys.stderr)
@@ -111,6 +111,10 @@ def main(args: argparse.Namespace) -> int:
         cfg = with_scenario(loaded.config, args.scenario, sets)
     except (ConfigError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    why = steady_window_problem(cfg)
+    if why is not None:  # every run would "fail" on an empty steady window
+        print(f"error: {why}", file=sys.stderr)
         return 2
     run_stats: dict = {}
     if args.run_index is not None:

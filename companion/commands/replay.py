@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.config.presets import PRESETS
 from companion.runtime.flightlog import COLUMNS
 
 HELP = "re-run the controller open-loop over a flight log with other gains; report the difference"
@@ -58,6 +59,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "recorded next to the log: the flight as flown)",
     )
     p.add_argument("--set", action="append", default=[], metavar="dotted.key=value")
+    p.add_argument(
+        "--vehicle-preset",
+        choices=tuple(PRESETS),
+        default=None,
+        help="fill the config's vehicle values from a preset (a deployment file leaves "
+        "vehicle.quad_mass to the vehicle: px4-sih or ardupilot-quad for a demo log)",
+    )
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.add_argument("--csv", metavar="FILE", help="write per-row replayed vs logged commands")
 
@@ -178,9 +186,14 @@ def _segments(phase: list[str]) -> list[tuple[int, int]]:
     return out
 
 
-def replay(log_path: str, config: str | None = None, sets: list[str] | None = None) -> ReplayResult:
-    """Replay ``log_path`` with the config ``config`` (+ ``sets``); see the module docstring.
-    ``config`` None: the config the flight was flown with (``LOG.config.yaml``)."""
+def replay(
+    log_path: str,
+    config: str | None = None,
+    sets: list[str] | None = None,
+    vehicle_preset: str | None = None,
+) -> ReplayResult:
+    """Replay ``log_path`` with the config ``config`` (+ ``sets``, on ``vehicle_preset``); see the
+    module docstring. ``config`` None: the config the flight was flown with (``LOG.config.yaml``)."""
     from companion.config import ConfigError, flown_config_path, load_config
     from companion.runtime.logread import read_flightlog
     from companion.runtime.loop import MAX_DT_PERIODS, Runtime
@@ -194,7 +207,7 @@ def replay(log_path: str, config: str | None = None, sets: list[str] | None = No
                 f"{config}: no recorded config next to the log (written by companion run): "
                 "give the config it was flown with as --config FILE"
             )
-    cfg = load_config(config, sets or []).config
+    cfg = load_config(config, sets or [], vehicle_preset=vehicle_preset).config
     rep = ReplayReport(log=str(log_path), config=str(config), rows=data.n)
     # The runtime's own components and mission builder (nothing is opened: no run()).
     rt = Runtime(cfg, log_path=None)
@@ -321,7 +334,7 @@ def main(args: argparse.Namespace) -> int:
     from companion.runtime.logread import LogFormatError
 
     try:
-        res = replay(args.log, args.config, args.set)
+        res = replay(args.log, args.config, args.set, args.vehicle_preset)
     except (ConfigError, LogFormatError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

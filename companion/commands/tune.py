@@ -132,7 +132,7 @@ def main(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from companion.sim import tune as T
-    from companion.sim.scenarios import with_scenario
+    from companion.sim.scenarios import steady_window_problem, with_scenario
 
     if args.trials < 0 or args.runs < 1 or args.workers < 1 or args.batch < 1:
         print("error: --trials >= 0, --runs, --workers and --batch >= 1", file=sys.stderr)
@@ -169,6 +169,11 @@ def main(args: argparse.Namespace) -> int:
     except (ConfigError, ValueError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    for c in (*cfgs.values(), *nominal_cfgs.values()):
+        why = steady_window_problem(c)
+        if why is not None:  # every trial would score an empty steady window
+            print(f"error: {c.scenario.name}: {why}", file=sys.stderr)
+            return 2
     if loaded.path is None:
         print("error: --config must name a file", file=sys.stderr)
         return 2

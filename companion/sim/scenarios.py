@@ -58,3 +58,16 @@ def with_scenario(cfg: Config, name: str, overrides: list[str] | None = None) ->
     for item in ours:  # errors in overridden keys point at the command line
         where[item.split("=", 1)[0].strip()] = 0
     return validate(full, path, where)
+
+
+def steady_window_problem(cfg: Config) -> str | None:
+    """Why ``cfg.scenario`` has no steady window to score (``steady_after`` at or past the end of
+    the run, e.g. after a shortened ``scenario.duration``), as one line; None when it has one."""
+    sc = cfg.scenario
+    if sc.steady_after < sc.duration:
+        return None
+    return (
+        f"scenario.steady_after {sc.steady_after:g} s is not before the end of the run "
+        f"(scenario.duration {sc.duration:g} s): no steady window, every run's steady RMSE "
+        f"would be empty; set scenario.steady_after below {sc.duration:g}"
+    )
