@@ -156,7 +156,8 @@ def test_readme_is_a_front_page_whose_links_resolve() -> None:
 
 def test_a_shortened_run_without_a_steady_window_is_a_clear_error(capsys) -> None:  # noqa: ANN001
     """``--set scenario.duration=3`` left the default steady window (t >= 5 s) empty: every run
-    "failed" on an RMSE of nan. Now montecarlo and tune say so (exit 2), sim warns."""
+    "failed" on an RMSE of nan. Now montecarlo and tune say so (exit 2); sim, which prints the
+    full-run RMSE beside it, stays quiet (issue 12: warnings only where the user can act)."""
     from companion.cli import main as cli
 
     short = ["--no-progress", "--set", "scenario.duration=3"]
@@ -167,8 +168,6 @@ def test_a_shortened_run_without_a_steady_window_is_a_clear_error(capsys) -> Non
     capsys.readouterr()
     assert cli(["tune", "--trials", "1", *short]) == 2
     assert "no steady window" in capsys.readouterr().err
-    assert cli(["sim", "--duration", "3"]) == 0
-    assert "warning: scenario.steady_after 5 s is not before" in capsys.readouterr().err
 
 
 def test_replay_takes_a_vehicle_preset_for_a_deployment_config(demo_log: Path) -> None:

@@ -44,7 +44,7 @@ def main(args: argparse.Namespace) -> int:
     from companion.sim.abort_checks import AbortMonitor, verdict_dict
     from companion.sim.metrics import compute_metrics
     from companion.sim.offline import simulate
-    from companion.sim.scenarios import steady_window_problem, with_scenario
+    from companion.sim.scenarios import with_scenario
 
     sets = airframe_overrides(args) + list(args.set)
     if args.controller:
@@ -64,9 +64,6 @@ def main(args: argparse.Namespace) -> int:
         return 2
     for w in loaded.offline_warnings:  # the flight-only ones are check-config's and run's
         print(f"warning: {w}", file=sys.stderr)
-    why = steady_window_problem(cfg)
-    if why is not None:
-        print(f"warning: {why.replace('every run', 'the run')}", file=sys.stderr)
     for n in loaded.notes if args.verbose else ():
         print(f"note: {n}", file=sys.stderr)
     mon = AbortMonitor(cfg)
