@@ -46,6 +46,7 @@ def _clean(v: object) -> object:
 
 
 def main(args: argparse.Namespace) -> int:
+    from companion.sim.abort_checks import AbortMonitor, verdict_dict
     from companion.sim.metrics import compute_metrics
     from companion.sim.offline import simulate
     from companion.sim.scenarios import with_scenario
@@ -75,12 +76,16 @@ def main(args: argparse.Namespace) -> int:
         from companion.runtime.flightlog import FlightLog
 
         flightlog = FlightLog(args.flight_log)
+    mon = AbortMonitor(cfg)
     try:
-        res = simulate(cfg, seed=args.seed, flightlog=flightlog)
+        res = simulate(cfg, seed=args.seed, flightlog=flightlog, monitor=mon)
     finally:
         if flightlog is not None:
             flightlog.close()
     m = compute_metrics(res, steady_after=cfg.scenario.steady_after)
+    # What companion run's supervisor would have done with this run (the metrics fly it on).
+    m["would_abort"] = verdict_dict(mon)
+    m["notes"] = m["notes"] + mon.notes
     if args.log:
         from companion.sim.export import write_csv
 
@@ -105,6 +110,12 @@ def main(args: argparse.Namespace) -> int:
             f"{m['do_error_force_n']:.3f} N / {m['do_error_moment']:.3f} rad/s^2, "
             f"wall {m['wall_time_s']:.2f} s"
         )
+        wa = m["would_abort"]
+        if wa is not None:
+            print(
+                f"would_abort: companion run would hand this run back at t = {wa['t_s']:.2f} s "
+                f"({wa['check']}: {wa['reason']}); the metrics above fly on"
+            )
         for n in m["notes"]:
             print(f"note: {n}")
         if args.log:

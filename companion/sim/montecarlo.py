@@ -6,8 +6,10 @@ keeps its nominal model, ``vehicle``), and its own seed, which drives the measur
 Dryden-like turbulence of ``plant.gust`` (companion.sim.offline.simulate). ``plant.delays`` is
 drawn too (``DELAY_FACTORS``): each latency uniform in [0, 2] x its nominal (``latency_range``),
 the IMU and attitude-estimate noise levels in [1 - spread, 1 + spread] x theirs. A run fails when it
-diverged, its steady RMSE (``t >= scenario.steady_after``) exceeds ``fail_rmse`` (0.2 m), or the
-cable went slack.
+diverged, its steady RMSE (``t >= scenario.steady_after``) exceeds ``fail_rmse`` (0.2 m), the
+cable went slack, or ``companion run`` would have handed it back (``would_abort``: the runtime
+supervisor's abort checks, companion.sim.abort_checks; the batched engine re-runs the runs its
+screen flags on the scalar engine, so the verdicts are the scalar ones).
 
 Parallel over processes with ``concurrent.futures`` and the ``spawn`` start method (safe on every
 platform, no fork of a threaded parent); the work item is a plain dict so pickling is cheap. With
@@ -73,37 +75,46 @@ class Sample:
     attitude_noise: float = 1.0
 
 
+def draw_sample(
+    index: int,
+    seed: int = 0,
+    spread: float = 0.3,
+    latency_range: tuple[float, float] = LATENCY_RANGE,
+) -> Sample:
+    """Run ``index``'s draw: its own generator, seeded by (``seed``, ``index``) alone, gives its
+    uniform factors in [1 - spread, 1 + spread], its noise seed, then the plant.delays factors
+    (DELAY_FACTORS: latencies uniform in ``latency_range``, noise levels in [1 - spread,
+    1 + spread]). So run i is the same in a study of any size (a study can be extended, a run
+    replayed alone: ``montecarlo --run-index``)."""
+    if not 0.0 <= spread < 1.0:
+        raise ValueError(f"spread must be in [0, 1), got {spread}")
+    if seed < 0 or index < 0:
+        raise ValueError(f"seed and run index must be >= 0, got {seed}, {index}")
+    lo, hi = latency_range
+    if not (0.0 <= lo <= hi and math.isfinite(hi)):
+        raise ValueError(f"latency_range must be 0 <= low <= high, got {latency_range}")
+    rng = np.random.default_rng([seed, index])
+    f = rng.uniform(1.0 - spread, 1.0 + spread, size=len(FACTORS))
+    run_seed = int(rng.integers(0, 2**31 - 1))
+    lat = rng.uniform(lo, hi, size=3)
+    noise = rng.uniform(1.0 - spread, 1.0 + spread, size=2)
+    return Sample(
+        index,
+        run_seed,
+        *(float(x) for x in f),
+        *(float(x) for x in lat),
+        *(float(x) for x in noise),
+    )
+
+
 def draw_samples(
     n: int,
     seed: int = 0,
     spread: float = 0.3,
     latency_range: tuple[float, float] = LATENCY_RANGE,
 ) -> list[Sample]:
-    """``n`` reproducible draws: uniform factors in [1 - spread, 1 + spread], distinct seeds, and
-    the plant.delays factors (DELAY_FACTORS: latencies uniform in ``latency_range``, noise levels
-    in [1 - spread, 1 + spread]) from a stream of their own, so that the model-error draws of a
-    seed are those of earlier releases."""
-    if not 0.0 <= spread < 1.0:
-        raise ValueError(f"spread must be in [0, 1), got {spread}")
-    lo, hi = latency_range
-    if not (0.0 <= lo <= hi and math.isfinite(hi)):
-        raise ValueError(f"latency_range must be 0 <= low <= high, got {latency_range}")
-    rng = np.random.default_rng(seed)
-    f = rng.uniform(1.0 - spread, 1.0 + spread, size=(n, len(FACTORS)))
-    seeds = rng.integers(0, 2**31 - 1, size=n)
-    dr = np.random.default_rng([seed, 16])
-    lat = dr.uniform(lo, hi, size=(n, 3))
-    noise = dr.uniform(1.0 - spread, 1.0 + spread, size=(n, 2))
-    return [
-        Sample(
-            i,
-            int(seeds[i]),
-            *(float(x) for x in f[i]),
-            *(float(x) for x in lat[i]),
-            *(float(x) for x in noise[i]),
-        )
-        for i in range(n)
-    ]
+    """Runs 0 .. ``n - 1`` (:func:`draw_sample`): reproducible, each independent of ``n``."""
+    return [draw_sample(i, seed, spread, latency_range) for i in range(n)]
 
 
 def apply_sample(cfg: Config, s: Sample) -> Config:
@@ -158,6 +169,7 @@ def job_config(cfg_data: dict[str, Any], params: dict[str, float], noise_scale: 
 def run_one(item: tuple[Any, ...]) -> dict[str, Any]:
     """Worker: one closed-loop run of a sample (top-level, picklable, spawn-safe); ``item`` is
     ``(cfg_data, sample_data, fail_rmse[, params, noise_scale])``."""
+    from companion.sim.abort_checks import AbortMonitor, verdict_dict
     from companion.sim.metrics import compute_metrics
     from companion.sim.offline import simulate
 
@@ -165,11 +177,13 @@ def run_one(item: tuple[Any, ...]) -> dict[str, Any]:
     params, noise_scale = (item[3], item[4]) if len(item) > 3 else ({}, 1.0)
     s = Sample(**sample_data)
     cfg = apply_sample(job_config(cfg_data, params, noise_scale), s)
+    mon = AbortMonitor(cfg)
     try:
-        res = simulate(cfg, seed=s.seed)
+        res = simulate(cfg, seed=s.seed, monitor=mon)
         m = compute_metrics(res, steady_after=cfg.scenario.steady_after)
     except Exception as exc:  # noqa: BLE001 - a crashed run is a failed run, not a crashed tool
         m = {"rmse_steady_m": math.nan, "diverged": True, "slack": False, "notes": [repr(exc)]}
+    m["would_abort"] = verdict_dict(mon)
     return _outcome(s, m, fail_rmse)
 
 
@@ -199,6 +213,8 @@ def _outcome(s: Sample, m: dict[str, Any], fail_rmse: float) -> dict[str, Any]:
         reasons.append("rmse")
     if m["slack"]:
         reasons.append("slack")
+    if m.get("would_abort"):
+        reasons.append("would_abort")
     return {
         **asdict(s),
         "rmse_steady_m": rmse,
@@ -211,6 +227,7 @@ def _outcome(s: Sample, m: dict[str, Any], fail_rmse: float) -> dict[str, Any]:
         "diverged": bool(m["diverged"]),
         "failed": bool(reasons),
         "reasons": reasons,
+        "would_abort": m.get("would_abort"),
         "wall_time_s": m.get("wall_time_s", math.nan),
     }
 
@@ -257,7 +274,8 @@ def run_batch(item: tuple[Any, ...]) -> dict[str, Any]:
     wall = b.wall_time_s / max(len(ss), 1)
     out, reruns = [], 0
     for i, s in enumerate(ss):
-        if b.needs_scalar[i]:
+        # A slack cable, or a run the supervisor's screen flags: the scalar engine's verdict.
+        if b.needs_scalar[i] or (b.maybe_abort is not None and b.maybe_abort[i]):
             out.append(scalar(i))
             reruns += 1
             continue
@@ -411,10 +429,14 @@ def summarize(results: list[dict[str, Any]], fail_rmse: float = FAIL_RMSE_M) -> 
     def q(p: float) -> float | None:
         return float(np.percentile(fin, p)) if fin.size else None
 
-    reasons: dict[str, int] = {"diverged": 0, "rmse": 0, "slack": 0}
+    reasons: dict[str, int] = {"diverged": 0, "rmse": 0, "slack": 0, "would_abort": 0}
+    checks: dict[str, int] = {}
     for r in results:
         for k in r["reasons"]:
             reasons[k] = reasons.get(k, 0) + 1
+        wa = r.get("would_abort")
+        if wa:
+            checks[wa["check"]] = checks.get(wa["check"], 0) + 1
     return {
         "runs": len(results),
         "median_rmse_steady_m": q(50),
@@ -422,6 +444,7 @@ def summarize(results: list[dict[str, Any]], fail_rmse: float = FAIL_RMSE_M) -> 
         "max_rmse_steady_m": float(fin.max()) if fin.size else None,
         "failures": int(sum(r["failed"] for r in results)),
         "failure_reasons": reasons,
+        "would_abort_checks": checks,
         "fail_rmse_m": fail_rmse,
         "slack_runs": int(sum(r["slack"] for r in results)),
         "mean_saturated_fraction": float(np.nanmean([r["saturated_fraction"] for r in results]))
@@ -445,10 +468,18 @@ def format_table(summary: dict[str, Any], label: str = "") -> str:
         (
             "failures",
             f"{summary['failures']} (diverged {rs.get('diverged', 0)}, RMSE > "
-            f"{summary['fail_rmse_m']:g} m {rs.get('rmse', 0)}, slack {rs.get('slack', 0)})",
+            f"{summary['fail_rmse_m']:g} m {rs.get('rmse', 0)}, slack {rs.get('slack', 0)}, "
+            f"companion run would hand back {rs.get('would_abort', 0)})",
         ),
         ("mean saturated fraction", f(summary["mean_saturated_fraction"])),
     ]
+    if summary.get("would_abort_checks"):
+        rows.append(
+            (
+                "would hand back on",
+                ", ".join(f"{k} {v}" for k, v in sorted(summary["would_abort_checks"].items())),
+            )
+        )
     w = max(len(k) for k, _ in rows)
     head = [f"Monte Carlo {label}".rstrip()] if label else []
     return "\n".join(head + [f"{k:<{w}}  {v}" for k, v in rows])

@@ -27,13 +27,15 @@ from __future__ import annotations
 import math
 import random
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from companion.config import Config
-from companion.control.base import Controller, make_controller
+from companion.control.base import Controller
 from companion.control.excitation import make_doublets
+from companion.control.factory import make_controller
 from companion.control.setpoint import Setpoint, SetpointConverter
 from companion.model.airframe import Airframe
 from companion.model.inner_loop.base import AttitudeTarget
@@ -216,11 +218,13 @@ def simulate(
     seed: int | None = None,
     controller: Controller | None = None,
     flightlog: FlightLog | None = None,
+    monitor: Callable[[float, SlungState, ControlCommand], None] | None = None,
 ) -> SimResult:
     """One closed-loop run of ``cfg.scenario``; ``controller`` overrides the configured one.
     ``flightlog``: every control cycle is also written as a flight-log row (the format of
     ``companion run``, runtime/flightlog.py), which ``companion identify`` reads.
-    ``scenario.identify`` adds its doublets to the rigid body's set points."""
+    ``scenario.identify`` adds its doublets to the rigid body's set points.
+    ``monitor`` sees each cycle's state and command (companion.sim.abort_checks.AbortMonitor)."""
     sc, plant_cfg = cfg.scenario, cfg.plant
     h = 1.0 / cfg.sim.control_rate
     n_steps = int(round(sc.duration / h))
@@ -372,6 +376,8 @@ def simulate(
             diverged = True
             notes.append(f"t={t:.2f}s: {exc}")
             break
+        if monitor is not None:
+            monitor(t, state, cmd)
 
         # Truth of the lumped disturbances (observer frame), before the plant moves.
         if plant.slack:
