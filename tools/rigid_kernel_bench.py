@@ -54,7 +54,7 @@ def bench_kernel(n: int, steps: int, compiled: bool) -> float:
     rows = [rk.pack_run(af) for af in afs]
     S = np.array([r[0] for r in rows])
     P = np.array([r[1] for r in rows])
-    DQ = np.zeros((n, 3))
+    DQ = np.zeros((n, 10, 3))
     TQ = np.zeros((n, 5))
     step = rk.kernel(compiled)
     t0 = time.perf_counter()

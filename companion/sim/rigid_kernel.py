@@ -497,7 +497,8 @@ def step_one(
 ) -> None:
     """Airframe.step(target, dt) of one run: ``n_sub`` truth sub-steps of ``dt / n_sub``, each
     the PX4 loop (``update``) then the plant (``step``) on the held actuator outputs. ``tq`` is
-    the set point (q_w, q_x, q_y, q_z, thrust), ``dq`` the force Delta_q on the quadrotor."""
+    the set point (q_w, q_x, q_y, q_z, thrust), ``dq`` (n_sub, 3) the force Delta_q on the
+    quadrotor in each sub-step (RigidBodyPlant's ``quad_force(t + h / 2)``)."""
     if S[S_SLACK] > 0.5:
         return
     u = np.empty(4)
@@ -509,7 +510,7 @@ def step_one(
     span = P[P_SPMAX] - P[P_SPMIN]
     e = P[P_EXPO]
     k = P[P_KSCALE]
-    for _ in range(n_sub):
+    for j in range(n_sub):
         S[S_PACC] += h
         if S[S_FRESH] > 0.5:  # first set point: its thrust, and a gyro sample at once
             S[S_FRESH] = 0.0
@@ -525,7 +526,7 @@ def step_one(
                 v = 0.0
             s = min(max((v - P[P_SPMIN]) / span, 0.0), 1.0)
             ncmd[i] = math.sqrt(min(k * ((1.0 - e) * s + e * s * s), 1.0))
-        _plant_substep(S, P, ncmd, h, dq, a1, a2)
+        _plant_substep(S, P, ncmd, h, dq[j], a1, a2)
         if S[S_SLACK] > 0.5:
             return
 
@@ -533,7 +534,8 @@ def step_one(
 def step_batch(
     S: np.ndarray, P: np.ndarray, TQ: np.ndarray, DQ: np.ndarray, dt: float, n_sub: int
 ) -> None:
-    """:func:`step_one` for every row: S (N, S_SIZE), P (N, P_SIZE), TQ (N, 5), DQ (N, 3)."""
+    """:func:`step_one` for every row: S (N, S_SIZE), P (N, P_SIZE), TQ (N, 5), DQ (N, n_sub, 3).
+    A row with ``S[S_SLACK]`` set (slack, or stopped by the caller) is left as it is."""
     for i in range(S.shape[0]):
         step_one(S[i], P[i], TQ[i], DQ[i], dt, n_sub)
 

@@ -1,0 +1,251 @@
+"""Batched closed loop on the rigid body behind the PX4 inner loop (issue 17): N runs of
+companion.sim.offline.simulate with ``plant.model: rigid-body``, ``plant.inner_loop: px4``.
+
+The 1 kHz part (PX4 inner loop + rigid body, ~95 % of a scalar run's time) is
+companion/sim/rigid_kernel.py compiled by numba over the N runs: the scalar equations themselves,
+bit for bit. The 100 Hz part is batched.py's array controllers (``proposed`` / ``no-do`` /
+``quad``, bit-identical to the scalar ones), and per run the scalar
+:class:`~companion.control.setpoint.SetpointConverter` and ``force_to_attitude`` (Python, one
+call per run per control step). The quadrotor disturbance Delta_q per truth sub-step comes from
+batched.py's ``_Plant.quad_force`` (the scalar draws). Run parameters are read from one scalar
+:class:`~companion.model.airframe.Airframe` per run (:func:`rigid_kernel.pack_run`).
+
+``unsupported_rigid(cfg)`` names what is not covered; with it empty the per-run results equal the
+scalar engine's (tests/test_sim_batched_rigid.py). Pure: no I/O.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from companion.config import Config
+from companion.control.setpoint import SetpointConverter
+from companion.geometry import force_to_attitude
+from companion.model.airframe import Airframe, resolve_inner_loop
+from companion.reference import engaged, make_reference
+from companion.types import ControlCommand
+
+from . import rigid_kernel as rk
+from .batched import TUNABLE, BatchResult, _Plant, _Proposed, _Quad, draw_noise
+
+
+def unsupported_rigid(cfg: Config) -> list[str]:
+    """Why ``cfg`` (a rigid-body config) cannot run on the batched rigid-body engine."""
+    from companion.model.sensing import delays_active, noise_active
+
+    why = []
+    pc, c = cfg.plant, cfg.controller
+    if resolve_inner_loop(cfg, cfg.mavlink.autopilot) != "px4":
+        why.append("plant.inner_loop other than px4 (the ArduPilot kernel is not written yet)")
+    if not rk.numba_available():
+        why.append("numba not installed (pip install 'slung-load-companion[fast]')")
+    if cfg.sim.measurement != "truth":
+        why.append(f"sim.measurement {cfg.sim.measurement} (only 'truth')")
+    if c.type not in ("proposed", "no-do", "quad"):
+        why.append(f"controller.type {c.type}")
+    tg = c.thrust_gain
+    if c.type != "quad" and c.prefilter.enabled and tg.enabled and tg.method == "rls":
+        why.append("controller.thrust_gain.method rls (only 'calibrate')")
+    if delays_active(pc.delays) or noise_active(pc.delays):
+        why.append("plant.delays (no delay lines or IMU noise on this engine yet)")
+    if pc.thrust_sag.fraction > 0.0:
+        why.append("plant.thrust_sag")
+    if pc.payload_change.time is not None:
+        why.append("plant.payload_change")
+    if c.rate_ff_hz > 0.0:
+        why.append("controller.rate_ff_hz > 0 (set-point body rates)")
+    return why
+
+
+def simulate_batch_rigid(
+    cfg: Config,
+    seeds: list[int] | np.ndarray,
+    factors: dict[str, np.ndarray] | None = None,
+    record: bool = False,
+    params: dict[str, np.ndarray] | None = None,
+    noise_scale: np.ndarray | None = None,
+) -> BatchResult:
+    """As :func:`companion.sim.batched.simulate_batch`, for a rigid-body + PX4 config."""
+    from companion.sim.montecarlo import Sample, apply_sample
+
+    why = unsupported_rigid(cfg)
+    if why:
+        raise ValueError("batched rigid-body engine cannot run this config: " + "; ".join(why))
+    seeds = np.asarray(seeds, dtype=np.int64)
+    N = seeds.shape[0]
+    f = {k: np.ones(N) for k in ("load_mass", "cable_length", "quad_mass", "thrust_scale")}
+    for k, v in (factors or {}).items():
+        f[k] = np.asarray(v, dtype=float)
+    pr = {}
+    for k, v in (params or {}).items():
+        if k not in TUNABLE:
+            raise ValueError(f"params: {k} cannot vary per run (one of {', '.join(TUNABLE)})")
+        a = np.asarray(v, dtype=float)
+        if a.shape != (N,):
+            raise ValueError(f"params: {k} has shape {a.shape}, expected ({N},)")
+        pr[k] = a
+    sc = cfg.scenario
+    h = 1.0 / cfg.sim.control_rate
+    n_steps = int(round(sc.duration / h))
+    ns = np.ones(N) if noise_scale is None else np.asarray(noise_scale, dtype=float)
+    if ns.shape != (N,) or not np.all(np.isfinite(ns) & (ns >= 0.0)):
+        raise ValueError(f"noise_scale: expected {N} finite values >= 0")
+    sig_p, sig_v = sc.noise.sigma_p * ns, sc.noise.sigma_v * ns
+    with_noise = (sig_p > 0.0) | (sig_v > 0.0)
+    noisy = bool(with_noise.any())
+    t0 = time.perf_counter()
+    step = rk.kernel(True)
+    G = None
+    if noisy:
+        G = np.zeros((n_steps, 6, N))
+        for i in np.flatnonzero(with_noise):
+            G[:, :, i] = draw_noise(int(seeds[i]), n_steps)
+    ref = make_reference(sc.reference)
+    ic = sc.initial
+    p0 = ic.p_L if ic.p_L is not None else ref.sample(0.0).p
+    # Per run: the scalar airframe (its parameters) and set-point converter, as simulate builds.
+    S = np.empty((N, rk.S_SIZE))
+    P = np.empty((N, rk.P_SIZE))
+    convs: list[SetpointConverter] = []
+    hov = cfg.sim_vehicle.hover_throttle if cfg.thrust_model.hover_throttle is None else None
+    for i in range(N):
+        s_i = Sample(index=i, seed=int(seeds[i]), **{k: float(f[k][i]) for k in f})
+        c_i = apply_sample(cfg, s_i)
+        af = Airframe(
+            c_i,
+            personality=cfg.mavlink.autopilot,
+            disturbances=sc.disturbances,
+            truth_rate=cfg.sim.truth_rate,
+            seed=int(seeds[i]),
+        )
+        af.reset(p0, ic.v_L, ic.q)
+        S[i], P[i] = rk.pack_run(af)
+        convs.append(SetpointConverter(c_i, hover_throttle=hov, angle_boost=af.angle_boost))
+    dist = _Plant(cfg, f, seeds)  # for quad_force only: Delta_q of every run at time t
+    n_sub = max(1, int(round(h * cfg.sim.truth_rate)))
+    h_sub = h / n_sub
+    t_plant = 0.0  # the scalar plant's clock (+= h_sub per sub-step, as RigidBodyPlant.t)
+    kind = cfg.controller.type
+    ctrl = _Quad(cfg, pr) if kind == "quad" else _Proposed(cfg, kind == "proposed", N, pr)
+    engage = engaged(p0, ref, cfg.sim.engage_blend_s)
+    project = cfg.controller.project_thrust
+    TQ = np.zeros((N, 5))
+    DQ = np.zeros((N, n_sub, 3))
+
+    alive = np.ones(N, dtype=bool)
+    diverged = np.zeros(N, dtype=bool)
+    steps = np.zeros(N, dtype=np.int64)
+    err = np.full((n_steps, N), np.nan)
+    sat_rec = np.zeros((n_steps, N), dtype=bool)
+    tilt_max = np.full(N, -np.inf)
+    pl_rec = np.full((n_steps, N, 3), np.nan) if record else None
+    th_rec = np.full((n_steps, N), np.nan) if record else None
+    e_max = sc.max_error_m
+    L = P[:, rk.P_L]
+    with np.errstate(all="ignore"):
+        for k in range(n_steps):
+            t = k * h
+            x = S[:, rk.S_X : rk.S_X + 15].T
+            p_L, v_L = (x[0], x[1], x[2]), (x[3], x[4], x[5])
+            qx, qy, qz, wx, wy, wz = x[6], x[7], x[8], x[9], x[10], x[11]
+            pq = (x[0] - L * qx, x[1] - L * qy, x[2] - L * qz)
+            vq = (
+                x[3] - L * (wy * qz - wz * qy),
+                x[4] - L * (wz * qx - wx * qz),
+                x[5] - L * (wx * qy - wy * qx),
+            )
+            if noisy:
+                g = G[k]
+                w = with_noise
+                p_m = tuple(np.where(w, p_L[i] + sig_p * g[i], p_L[i]) for i in range(3))
+                v_m = tuple(np.where(w, v_L[i] + sig_v * g[3 + i], v_L[i]) for i in range(3))
+                pq = tuple(np.where(w, pq[i] + p_m[i] - p_L[i], pq[i]) for i in range(3))
+                vq = tuple(np.where(w, vq[i] + v_m[i] - v_L[i], vq[i]) for i in range(3))
+            else:
+                p_m, v_m = p_L, v_L
+            td = (x[12].copy(), x[13].copy(), x[14].copy())  # RigidBodyPlant.thrust_dir: -b3
+            s = {"p": p_m, "v": v_m, "q": (qx, qy, qz), "w": (wx, wy, wz), "pQ": pq, "vQ": vq}
+            s["td"] = td
+            r_traj = ref.sample(t)
+            r = engage.blend(t, r_traj) if engage is not None else r_traj
+            if k == 0:
+                ctrl.reset(s, r)
+            tilt = np.degrees(np.arccos(np.clip(-td[2], -1.0, 1.0)))
+            F, T, sat, bad = ctrl.step(s, r, h)
+            tilt_max = np.where(alive & ~bad, np.maximum(tilt_max, tilt), tilt_max)
+            stop = alive & bad
+            diverged |= stop
+            alive &= ~bad
+            rp = r_traj.p
+            e = np.sqrt((p_L[0] - rp[0]) ** 2 + (p_L[1] - rp[1]) ** 2 + (p_L[2] - rp[2]) ** 2)
+            err[k] = np.where(alive, e, np.nan)
+            sat_rec[k] = sat & alive
+            steps += alive
+            if record:
+                for i in range(3):
+                    pl_rec[k, :, i] = np.where(alive, p_L[i], np.nan)
+                th_rec[k] = np.where(alive, T, np.nan)
+            # Set points, per run with the scalar converter (offline.simulate's path).
+            Fl = np.stack(F).T.tolist()
+            Tl = np.broadcast_to(T, (N,)).tolist()
+            att_all = S[:, rk.S_ATT : rk.S_ATT + 4].tolist() if project else None
+            for i in np.flatnonzero(alive).tolist():
+                Fi = (Fl[i][0], Fl[i][1], Fl[i][2])
+                q_att, _ = force_to_attitude(Fi, r.yaw)
+                cmd = ControlCommand(F=Fi, thrust=Tl[i], attitude=q_att)
+                a_i = tuple(att_all[i]) if att_all is not None else None
+                sp = convs[i].convert(cmd, a_i, t)
+                TQ[i, 0:4] = sp.q
+                TQ[i, 4] = sp.thrust_norm
+            if dist.on:
+                for j in range(n_sub):
+                    qf = dist.quad_force(t_plant + 0.5 * h_sub)
+                    DQ[:, j, 0] = qf[0]
+                    DQ[:, j, 1] = qf[1]
+                    DQ[:, j, 2] = qf[2]
+                    t_plant = t_plant + h_sub
+            S[~alive, rk.S_SLACK] = np.where(
+                S[~alive, rk.S_SLACK] > 0.5, S[~alive, rk.S_SLACK], 2.0
+            )
+            step(S, P, TQ, DQ, h, n_sub)
+            x = S[:, rk.S_X : rk.S_X + 3].T
+            fin = np.isfinite(x[0]) & np.isfinite(x[1]) & np.isfinite(x[2])
+            big = np.abs(x[0]) + np.abs(x[1]) + np.abs(x[2]) > 1e4
+            stop = alive & (~fin | big)
+            if e_max is not None:
+                rd = ref.sample(t + h).p
+                e2 = (x[0] - rd[0]) ** 2 + (x[1] - rd[1]) ** 2 + (x[2] - rd[2]) ** 2
+                stop |= alive & (e2 > e_max * e_max)
+            diverged |= stop
+            alive &= ~stop
+            if not alive.any():
+                break
+    tt = np.arange(n_steps) * h
+    steady = (tt >= sc.steady_after)[:, None]
+    valid = np.isfinite(err)
+    e2 = np.where(valid, err * err, 0.0)
+    cnt = valid.sum(axis=0)
+    cnt_s = (valid & steady).sum(axis=0)
+    with np.errstate(all="ignore"):
+        rmse = np.where(cnt > 0, np.sqrt(e2.sum(axis=0) / cnt), np.nan)
+        rmse_s = np.where(cnt_s > 0, np.sqrt((e2 * steady).sum(axis=0) / cnt_s), np.nan)
+        mx = np.where(cnt_s > 0, np.where(valid & steady, err, -np.inf).max(axis=0), np.nan)
+        satf = np.where(cnt > 0, sat_rec.sum(axis=0) / np.maximum(cnt, 1), 0.0)
+    slack = np.abs(S[:, rk.S_SLACK] - 1.0) < 0.25
+    return BatchResult(
+        rmse_m=rmse,
+        rmse_steady_m=rmse_s,
+        max_error_steady_m=mx,
+        saturated_fraction=satf,
+        max_tilt_deg=np.where(np.isfinite(tilt_max), tilt_max, np.nan),
+        min_tension_n=S[:, rk.S_MINTL].copy(),
+        diverged=diverged,
+        needs_scalar=slack,
+        steps=steps,
+        wall_time_s=time.perf_counter() - t0,
+        p_L=pl_rec,
+        thrust=th_rec,
+    )
+
