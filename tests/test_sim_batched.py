@@ -175,8 +175,10 @@ def test_montecarlo_engines_agree_and_unsupported_falls_back() -> None:
         np.testing.assert_allclose(a["rmse_steady_m"], b["rmse_steady_m"], rtol=1e-9)
     rls = _cfg("robust", "circle-noise", 2.0, ["controller.thrust_gain.method=rls"])
     mocap = _cfg("robust", "circle-noise", 2.0, ["sim.measurement=mocap"])
-    rigid = _cfg("robust", "circle-noise", 2.0, ["plant.model=rigid-body"])
-    for c, word in ((rls, "rls"), (mocap, "mocap"), (rigid, "rigid-body")):
+    rigid = _cfg(
+        "robust", "circle-noise", 2.0, ["plant.model=rigid-body", "plant.inner_loop=ardupilot"]
+    )
+    for c, word in ((rls, "rls"), (mocap, "mocap"), (rigid, "inner_loop")):
         used, why = choose_engine(c, "batched")
         assert used == "scalar" and any(word in w for w in why), why
         with pytest.raises(ValueError):

@@ -92,7 +92,9 @@ def bench_numpy_plant(n: int, steps: int) -> float:
     x = np.tile(np.array(pl.x)[:, None], (1, n))
 
     def trans(v, q, w, f):  # noqa: ANN001, ANN202
-        cr = np.stack((w[1] * q[2] - w[2] * q[1], w[2] * q[0] - w[0] * q[2], w[0] * q[1] - w[1] * q[0]))
+        cr = np.stack(
+            (w[1] * q[2] - w[2] * q[1], w[2] * q[0] - w[0] * q[2], w[0] * q[1] - w[1] * q[0])
+        )
         F = f - kd * (v - l * cr)
         L = np.stack((-0.0 * v[0] * np.abs(v[0]), -0.0 * v[1] * np.abs(v[1]), np.zeros(n)))
         a = L / m_L - F / m_Q
@@ -101,7 +103,12 @@ def bench_numpy_plant(n: int, steps: int) -> float:
         radial = (q * F).sum(axis=0) - m_Q * l * w2 - rr * (q[0] * L[0] + q[1] * L[1])
         acc_v = (radial * q + (1.0 + rr) * L) / (m_Q + m_L)
         acc_v[2] += g
-        acc_w = np.stack((q[1] * a[2] - q[2] * a[1], q[2] * a[0] - q[0] * a[2], q[0] * a[1] - q[1] * a[0])) / l
+        acc_w = (
+            np.stack(
+                (q[1] * a[2] - q[2] * a[1], q[2] * a[0] - q[0] * a[2], q[0] * a[1] - q[1] * a[0])
+            )
+            / l
+        )
         tl = (l * w2 + (q * a).sum(axis=0)) / (1.0 / m_L + 1.0 / m_Q)
         return acc_v, acc_w, tl
 
@@ -120,12 +127,14 @@ def bench_numpy_plant(n: int, steps: int) -> float:
         c, sa = np.cos(0.5 * ang), np.sin(0.5 * ang) / np.maximum(ang, 1e-300) * h
         d = rates * sa
         w, xx, y, z = att
-        att = np.stack((
-            w * c - xx * d[0] - y * d[1] - z * d[2],
-            w * d[0] + xx * c + y * d[2] - z * d[1],
-            w * d[1] - xx * d[2] + y * c + z * d[0],
-            w * d[2] + xx * d[1] - y * d[0] + z * c,
-        ))
+        att = np.stack(
+            (
+                w * c - xx * d[0] - y * d[1] - z * d[2],
+                w * d[0] + xx * c + y * d[2] - z * d[1],
+                w * d[1] - xx * d[2] + y * c + z * d[0],
+                w * d[2] + xx * d[1] - y * d[0] + z * c,
+            )
+        )
         att /= np.sqrt((att * att).sum(axis=0))
         w, xx, y, z = att
         b3 = np.stack((2 * (xx * z + w * y), 2 * (y * z - w * xx), 1 - 2 * (xx * xx + y * y)))

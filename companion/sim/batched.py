@@ -14,7 +14,8 @@ Per run, besides the plant factors and the seed: the searched controller values 
 ``TUNABLE`` (``params``: a tuner's candidates share one batch) and a scale on the scenario's noise
 (``noise_scale``: 0 flies a run noise-free, so the nominal case and the noisy Monte Carlo of one
 scenario share a batch too).
-Not covered: the rigid-body plant, mocap measurement, ``thrust_gain.method: rls`` and the slack
+The rigid-body plant behind the PX4 inner loop runs on companion/sim/batched_rigid.py (numba;
+``unsupported`` then names what that engine does not cover). Not covered: mocap measurement, ``thrust_gain.method: rls`` and the slack
 (two-body) phase: a run whose cable tension goes negative with ``plant.slack_model`` is flagged
 ``needs_scalar`` so that the caller re-runs it on the scalar engine.
 
@@ -72,6 +73,10 @@ def _pow2(a: np.ndarray) -> np.ndarray:
 
 def unsupported(cfg: Config) -> list[str]:
     """Why ``cfg`` cannot run on the batched engine (empty: it can)."""
+    if cfg.plant.model == "rigid-body":  # the numba kernel of companion/sim/batched_rigid.py
+        from companion.sim.batched_rigid import unsupported_rigid
+
+        return unsupported_rigid(cfg)
     why = []
     c = cfg.controller
     if cfg.plant.model != "paper":
@@ -895,6 +900,10 @@ def simulate_batch(
     ``unsupported(cfg)`` or on a bad key or shape."""
     import time
 
+    if cfg.plant.model == "rigid-body":
+        from companion.sim.batched_rigid import simulate_batch_rigid
+
+        return simulate_batch_rigid(cfg, seeds, factors, record, params, noise_scale)
     why = unsupported(cfg)
     if why:
         raise ValueError("batched engine cannot run this config: " + "; ".join(why))

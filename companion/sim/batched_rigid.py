@@ -248,4 +248,3 @@ def simulate_batch_rigid(
         p_L=pl_rec,
         thrust=th_rec,
     )
-

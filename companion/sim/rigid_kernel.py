@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -614,4 +615,3 @@ def pack_run(airframe: Any) -> tuple[np.ndarray, np.ndarray]:
     S[S_FIRST] = 1.0
     S[S_FRESH] = 1.0
     return S, P
-

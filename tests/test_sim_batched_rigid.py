@@ -1,0 +1,139 @@
+"""The batched rigid-body + PX4 engine (companion/sim/rigid_kernel.py, batched_rigid.py) against
+the scalar engine: the kernel run as Python equals Airframe.step bit for bit; compiled by numba
+over a batch, every run's closed-loop result equals offline.simulate's for its own config
+(px4_mocap on px4-sih, ``proposed`` and ``quad``, several seeds and plant errors)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.config import load_config
+from companion.config.core import LoopDelays
+from companion.geometry import attitude_from_b3
+from companion.model.airframe import Airframe
+from companion.model.inner_loop.base import AttitudeTarget
+from companion.sim import rigid_kernel as rk
+from companion.sim.scenarios import with_scenario
+
+SEEDS = [1, 2, 7]
+FACTORS = {
+    "load_mass": np.array([1.0, 1.25, 0.75]),
+    "cable_length": np.array([1.0, 0.8, 1.2]),
+    "quad_mass": np.array([1.0, 1.15, 0.85]),
+    "thrust_scale": np.array([1.0, 0.8, 1.2]),
+}
+
+
+def _px4_cfg(controller: str, scenario: str = "circle-noise", duration: float = 3.0):  # noqa: ANN202
+    """px4_mocap on px4-sih with the truth measurement and the ideal loop (no plant.delays)."""
+    cfg = load_config(
+        "px4_mocap",
+        overrides=["sim.measurement=truth", f"controller.type={controller}"],
+        vehicle_preset="px4-sih",
+    ).config
+    cfg = with_scenario(
+        cfg, scenario, [f"scenario.duration={duration}", "scenario.steady_after=1.0"]
+    )
+    cfg.plant.delays = LoopDelays()
+    return cfg
+
+
+def test_kernel_as_python_equals_the_scalar_airframe() -> None:
+    """Open loop, a moving set point, four runs with different load mass and thrust scale: the
+    kernel's state after every 10 ms step is Airframe's, exactly."""
+    base = _px4_cfg("proposed")
+    afs, rows = [], []
+    for i in range(4):
+        c = base.model_copy(deep=True)
+        c.plant.load_mass *= 1.0 + 0.1 * i
+        c.plant.thrust_scale *= 1.0 - 0.05 * i
+        af = Airframe(c, personality="px4", disturbances=False, seed=i)
+        af.reset((0.0, 0.0, -2.0))
+        afs.append(af)
+        rows.append(rk.pack_run(af))
+    S = np.array([r[0] for r in rows])
+    P = np.array([r[1] for r in rows])
+    step = rk.kernel(compiled=False)
+    TQ, DQ = np.zeros((4, 5)), np.zeros((4, 10, 3))
+    moved = 0.0
+    for k in range(100):
+        t = k * 0.01
+        for i, af in enumerate(afs):
+            tilt = 0.2 * math.sin(2.0 * t + i)
+            q = attitude_from_b3((math.sin(tilt), -0.5 * math.sin(tilt), math.cos(tilt)), 0.1 * i)
+            thr = 0.45 + 0.1 * math.sin(3.0 * t)
+            af.step(AttitudeTarget(q, thr), 0.01)
+            TQ[i, :4], TQ[i, 4] = q, thr
+        step(S, P, TQ, DQ, 0.01, 10)
+        for i, af in enumerate(afs):
+            assert list(S[i, rk.S_X : rk.S_X + 15]) == list(af.plant.x)
+            assert tuple(S[i, rk.S_ATT : rk.S_ATT + 4]) == af.plant.att
+            assert tuple(S[i, rk.S_RATES : rk.S_RATES + 3]) == af.plant.rates
+            assert tuple(S[i, rk.S_OUT : rk.S_OUT + 4]) == af.inner.out
+        moved = max(moved, abs(afs[0].plant.x[0]))
+    assert moved > 0.05  # the set point really moved the vehicle
+
+
+def test_pack_run_refuses_other_inner_loops() -> None:
+    cfg = _px4_cfg("proposed")
+    cfg.plant.inner_loop = "ardupilot"
+    af = Airframe(cfg, personality="ardupilot")
+    af.reset((0.0, 0.0, -2.0))
+    with pytest.raises(ValueError, match="PX4"):
+        rk.pack_run(af)
+
+
+@pytest.mark.parametrize("controller", ["proposed", "quad"])
+def test_batched_rigid_equals_scalar_per_run(controller: str) -> None:
+    """circle-noise (measurement noise, disturbances, turbulence), three seeds with +-25 % plant
+    errors: steady RMSE, tilt, minimum tension and the load's trajectory equal the scalar
+    engine's per run to <= 1e-9."""
+    pytest.importorskip("numba")
+    from companion.sim.batched import simulate_batch, unsupported
+    from companion.sim.metrics import compute_metrics
+    from companion.sim.montecarlo import Sample, apply_sample
+    from companion.sim.offline import simulate
+
+    cfg = _px4_cfg(controller)
+    assert unsupported(cfg) == []
+    b = simulate_batch(cfg, SEEDS, FACTORS, record=True)
+    assert not b.needs_scalar.any() and not b.diverged.any()
+    for i, sd in enumerate(SEEDS):
+        s = Sample(index=i, seed=sd, **{k: float(v[i]) for k, v in FACTORS.items()})
+        res = simulate(apply_sample(cfg, s), seed=sd)
+        m = compute_metrics(res, steady_after=cfg.scenario.steady_after)
+        assert abs(m["rmse_steady_m"] - b.rmse_steady_m[i]) <= 1e-9
+        assert abs(m["max_tilt_deg"] - b.max_tilt_deg[i]) <= 1e-9
+        assert abs(m["min_tension_n"] - b.min_tension_n[i]) <= 1e-9
+        assert b.steps[i] == len(res.record.t)
+        assert np.abs(res.record.p_L - b.p_L[:, i, :]).max() <= 1e-9
+    # the runs differ from each other (the per-run errors and seeds are flown)
+    assert np.ptp(b.rmse_steady_m) > 1e-3
+
+
+def test_montecarlo_runs_rigid_px4_on_the_batched_engine() -> None:
+    """run_montecarlo picks the batched engine for this config and gets the scalar pool's
+    results; with plant.delays on, or the ArduPilot inner loop, it says why not."""
+    pytest.importorskip("numba")
+    from companion.sim.montecarlo import choose_engine, run_montecarlo
+
+    cfg = _px4_cfg("proposed", duration=2.0)
+    st: dict = {}
+    rb = run_montecarlo(cfg, 3, seed=4, progress=False, engine="batched", stats=st)
+    rs = run_montecarlo(cfg, 3, seed=4, progress=False, engine="scalar")
+    assert st["engine"] == "batched" and st["scalar_reruns"] == 0
+    for a, b in zip(rb, rs):
+        assert (a["seed"], a["failed"]) == (b["seed"], b["failed"])
+        assert abs(a["rmse_steady_m"] - b["rmse_steady_m"]) <= 1e-9
+    delayed = load_config(
+        "px4_mocap", overrides=["sim.measurement=truth"], vehicle_preset="px4-sih"
+    )
+    used, why = choose_engine(delayed.config, "batched")
+    assert used == "scalar" and any("plant.delays" in w for w in why)
+    ap = _px4_cfg("proposed")
+    ap.plant.inner_loop = "ardupilot"
+    used, why = choose_engine(ap, "batched")
+    assert used == "scalar" and any("inner_loop" in w for w in why)
