@@ -127,7 +127,10 @@ def main() -> int:
         "--mc-scalar-runs", type=int, default=None, help="scalar pool runs (default --mc-runs)"
     )
     ap.add_argument("--mc-workers", type=int, default=2)
-    ap.add_argument("--mc-config", default="robust")
+    ap.add_argument("--mc-config", default=None, help="robust (paper plant), px4_mocap (rigid)")
+    ap.add_argument(
+        "--plant", choices=("paper", "rigid-body"), default="paper", help="Monte Carlo plant"
+    )
     ap.add_argument("--tune-batch", action="store_true", help="only tune's candidate batching")
     ap.add_argument("--tb-candidates", type=int, default=8)
     ap.add_argument("--tb-runs", type=int, default=200)
@@ -137,8 +140,13 @@ def main() -> int:
         print(json.dumps(rep, indent=1) if args.json else format_tune_batch(rep))
         return 0
     if args.montecarlo:
+        mc_config = args.mc_config or ("px4_mocap" if args.plant == "rigid-body" else "robust")
         rep = montecarlo_section(
-            args.mc_config, args.mc_runs, args.mc_scalar_runs or args.mc_runs, args.mc_workers
+            mc_config,
+            args.mc_runs,
+            args.mc_scalar_runs or args.mc_runs,
+            args.mc_workers,
+            plant=args.plant,
         )
         print(json.dumps(rep, indent=1) if args.json else format_montecarlo(rep))
         return 0
@@ -287,14 +295,30 @@ def format_plants(r: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
-def montecarlo_section(config: str, runs: int, scalar_runs: int, workers: int) -> dict:
-    """Batched engine vs the scalar process pool on the same Monte Carlo (circle-noise, 15 s)."""
+def montecarlo_section(
+    config: str, runs: int, scalar_runs: int, workers: int, plant: str = "paper"
+) -> dict:
+    """Batched engine vs the scalar process pool on the same Monte Carlo (circle-noise, 15 s).
+    ``plant`` rigid-body: the config on the px4-sih preset with the rigid body behind the PX4
+    inner loop, the truth measurement and no plant.delays (what the batched rigid-body engine
+    covers, companion/sim/batched_rigid.py)."""
     import math
     import resource
 
+    from companion.config.core import LoopDelays
     from companion.sim.montecarlo import run_montecarlo
 
-    cfg = with_scenario(load_config(config).config, "circle-noise")
+    if plant == "rigid-body":
+        base = load_config(
+            config,
+            overrides=["plant.model=rigid-body", "plant.inner_loop=px4", "sim.measurement=truth"],
+            vehicle_preset="px4-sih",
+        ).config
+        base.plant.delays = LoopDelays()
+        config = f"{config} (px4-sih, rigid body + PX4, truth measurement, no plant.delays)"
+    else:
+        base = load_config(config).config
+    cfg = with_scenario(base, "circle-noise")
     kw = {"workers": workers, "seed": 0, "progress": False}
     t0 = time.perf_counter()
     res_s = run_montecarlo(cfg, scalar_runs, engine="scalar", **kw)
