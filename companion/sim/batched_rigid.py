@@ -16,13 +16,14 @@ scalar engine's (tests/test_sim_batched_rigid.py). Pure: no I/O.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
 
 from companion.config import Config
 from companion.control.setpoint import SetpointConverter
-from companion.geometry import force_to_attitude
+from companion.geometry import body_z_of, cross, force_to_attitude, quat_mul
 from companion.model.airframe import Airframe, resolve_inner_loop
 from companion.reference import engaged, make_reference
 from companion.types import ControlCommand
@@ -59,6 +60,96 @@ def unsupported_rigid(cfg: Config) -> list[str]:
     return why
 
 
+def _force_to_attitude(F, yaw: float):  # noqa: ANN001, ANN202 - arrays
+    """geometry.force_to_attitude on (N,) arrays (attitude_from_b3, rot_to_quat and
+    quat_normalize's branches as selections; the same operations in the same order)."""
+    T = np.sqrt(F[0] * F[0] + F[1] * F[1] + F[2] * F[2])
+    b3 = (-F[0] / T, -F[1] / T, -F[2] / T)
+    b2 = cross(b3, (math.cos(yaw), math.sin(yaw), 0.0))
+    n2 = np.sqrt(b2[0] * b2[0] + b2[1] * b2[1] + b2[2] * b2[2])
+    alt = n2 < 1e-6
+    if alt.any():
+        b2a = cross(b3, (-math.sin(yaw), math.cos(yaw), 0.0))
+        b2 = tuple(np.where(alt, b2a[i], b2[i]) for i in range(3))
+        n2a = np.sqrt(b2[0] * b2[0] + b2[1] * b2[1] + b2[2] * b2[2])
+        n2 = np.where(alt, n2a, n2)
+    b2 = (b2[0] / n2, b2[1] / n2, b2[2] / n2)
+    b1 = cross(b2, b3)
+    r00, r01, r02 = b1[0], b2[0], b3[0]
+    r10, r11, r12 = b1[1], b2[1], b3[1]
+    r20, r21, r22 = b1[2], b2[2], b3[2]
+    tr = r00 + r11 + r22
+    c0 = tr > 0.0
+    c1 = ~c0 & (r00 > r11) & (r00 > r22)
+    c2 = ~c0 & ~c1 & (r11 > r22)
+    s0 = 2.0 * np.sqrt(tr + 1.0)
+    s1 = 2.0 * np.sqrt(1.0 + r00 - r11 - r22)
+    s2 = 2.0 * np.sqrt(1.0 + r11 - r00 - r22)
+    s3 = 2.0 * np.sqrt(1.0 + r22 - r00 - r11)
+    cands = (
+        (0.25 * s0, (r21 - r12) / s0, (r02 - r20) / s0, (r10 - r01) / s0),
+        ((r21 - r12) / s1, 0.25 * s1, (r01 + r10) / s1, (r02 + r20) / s1),
+        ((r02 - r20) / s2, (r01 + r10) / s2, 0.25 * s2, (r12 + r21) / s2),
+        ((r10 - r01) / s3, (r02 + r20) / s3, (r12 + r21) / s3, 0.25 * s3),
+    )
+    q = tuple(
+        np.where(c0, cands[0][j], np.where(c1, cands[1][j], np.where(c2, cands[2][j], cands[3][j])))
+        for j in range(4)
+    )
+    n = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    sg = np.where(q[0] >= 0.0, 1.0 / n, -1.0 / n)
+    return (q[0] * sg, q[1] * sg, q[2] * sg, q[3] * sg), T
+
+
+def _setpoints(conv: SetpointConverter, F, T, att, yaw: float):  # noqa: ANN001, ANN202
+    """SetpointConverter.convert (no angle boost, no rate feed-forward) of the runs' forces on
+    (N,) arrays: (q_sp, normalised thrust). ``att`` the measured attitude or None."""
+    q_sp, _ = _force_to_attitude(F, yaw)
+    if att is not None:
+        b3 = body_z_of(att)
+        T = np.maximum(-(F[0] * b3[0] + F[1] * b3[1] + F[2] * b3[2]), 0.0)
+        if conv.lead > 0.0:
+            c = body_z_of(q_sp)
+            k = conv.lead
+            d = (c[0] + k * (c[0] - b3[0]), c[1] + k * (c[1] - b3[1]), c[2] + k * (c[2] - b3[2]))
+            n = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+            # _tilt_limited
+            x, y, z = d[0] / n, d[1] / n, d[2] / n
+            ct = conv.cos_tilt
+            lim = z < ct
+            h = np.sqrt(x * x + y * y)
+            st = math.sqrt(1.0 - ct**2)
+            hz = h > 1e-12
+            x, y, z = (
+                np.where(lim, np.where(hz, x / h * st, 0.0), x),
+                np.where(lim, np.where(hz, y / h * st, 0.0), y),
+                np.where(lim, np.where(hz, ct, 1.0), z),
+            )
+            # _swing(c, (x, y, z))
+            cc = c[0] * x + c[1] * y + c[2] * z
+            sx, sy, sz = c[1] * z - c[2] * y, c[2] * x - c[0] * z, c[0] * y - c[1] * x
+            w = 1.0 + cc
+            ns = np.sqrt(w * w + sx * sx + sy * sy + sz * sz)
+            opp = w < 1e-9
+            sw = (
+                np.where(opp, 1.0, w / ns),
+                np.where(opp, 0.0, sx / ns),
+                np.where(opp, 0.0, sy / ns),
+                np.where(opp, 0.0, sz / ns),
+            )
+            led = quat_mul(sw, q_sp)
+            use = n > 1e-9
+            q_sp = tuple(np.where(use, led[j], q_sp[j]) for j in range(4))
+    lim = conv.limits
+    Tc = np.minimum(np.maximum(T, lim.thrust_min), lim.thrust_max)
+    m = conv.map
+    if m.kind == "linear":
+        u = m.hover_throttle * Tc / m.hover_thrust
+    else:
+        u = np.sqrt(np.maximum(Tc, 0.0) / m.max_thrust)
+    return q_sp, np.minimum(np.maximum(u, m.lo), m.hi)
+
+
 def simulate_batch_rigid(
     cfg: Config,
     seeds: list[int] | np.ndarray,
@@ -66,8 +157,11 @@ def simulate_batch_rigid(
     record: bool = False,
     params: dict[str, np.ndarray] | None = None,
     noise_scale: np.ndarray | None = None,
+    scalar_setpoints: bool = False,
 ) -> BatchResult:
-    """As :func:`companion.sim.batched.simulate_batch`, for a rigid-body + PX4 config."""
+    """As :func:`companion.sim.batched.simulate_batch`, for a rigid-body + PX4 config.
+    ``scalar_setpoints``: convert the forces per run with the scalar SetpointConverter (slower;
+    the reference for :func:`_setpoints`)."""
     from companion.sim.montecarlo import Sample, apply_sample
 
     why = unsupported_rigid(cfg)
@@ -187,18 +281,26 @@ def simulate_batch_rigid(
                 for i in range(3):
                     pl_rec[k, :, i] = np.where(alive, p_L[i], np.nan)
                 th_rec[k] = np.where(alive, T, np.nan)
-            # Set points, per run with the scalar converter (offline.simulate's path).
-            Fl = np.stack(F).T.tolist()
-            Tl = np.broadcast_to(T, (N,)).tolist()
-            att_all = S[:, rk.S_ATT : rk.S_ATT + 4].tolist() if project else None
-            for i in np.flatnonzero(alive).tolist():
-                Fi = (Fl[i][0], Fl[i][1], Fl[i][2])
-                q_att, _ = force_to_attitude(Fi, r.yaw)
-                cmd = ControlCommand(F=Fi, thrust=Tl[i], attitude=q_att)
-                a_i = tuple(att_all[i]) if att_all is not None else None
-                sp = convs[i].convert(cmd, a_i, t)
-                TQ[i, 0:4] = sp.q
-                TQ[i, 4] = sp.thrust_norm
+            # Set points: offline.simulate's SetpointConverter path, on arrays (per run with
+            # the scalar converter when ``scalar_setpoints``, the reference the tests compare).
+            if scalar_setpoints:
+                Fl = np.stack(F).T.tolist()
+                Tl = np.broadcast_to(T, (N,)).tolist()
+                att_all = S[:, rk.S_ATT : rk.S_ATT + 4].tolist() if project else None
+                for i in np.flatnonzero(alive).tolist():
+                    Fi = (Fl[i][0], Fl[i][1], Fl[i][2])
+                    q_att, _ = force_to_attitude(Fi, r.yaw)
+                    cmd = ControlCommand(F=Fi, thrust=Tl[i], attitude=q_att)
+                    a_i = tuple(att_all[i]) if att_all is not None else None
+                    sp = convs[i].convert(cmd, a_i, t)
+                    TQ[i, 0:4] = sp.q
+                    TQ[i, 4] = sp.thrust_norm
+            else:
+                att = tuple(S[:, rk.S_ATT + j] for j in range(4)) if project else None
+                q_sp, u_sp = _setpoints(convs[0], F, np.broadcast_to(T, (N,)), att, r.yaw)
+                for j in range(4):
+                    TQ[:, j] = np.where(alive, q_sp[j], TQ[:, j])
+                TQ[:, 4] = np.where(alive, u_sp, TQ[:, 4])
             if dist.on:
                 for j in range(n_sub):
                     qf = dist.quad_force(t_plant + 0.5 * h_sub)
