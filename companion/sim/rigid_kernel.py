@@ -7,7 +7,7 @@ normalised pseudo-inverse allocation with sequential desaturation, THR_MDL_FAC, 
 then RigidBodyPlant.step (companion/model/rigid_body.py: rotor lag, rotation, taut model (9)-(13)
 by the midpoint rule). Each run is one row of a state array and one row of a parameter array;
 the same arithmetic, in the same order, as the scalar classes, so per run the result is theirs
-(checked in tests/test_sim_rigid_kernel.py).
+(checked in tests/test_sim_batched_rigid.py).
 
 One body for both engines: every function is plain Python on floats and 1-D float arrays. With
 numba installed (the ``fast`` extra) :func:`kernel` compiles them in nopython mode
