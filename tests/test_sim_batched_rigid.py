@@ -124,9 +124,12 @@ def test_montecarlo_runs_rigid_px4_on_the_batched_engine() -> None:
     st: dict = {}
     rb = run_montecarlo(cfg, 3, seed=4, progress=False, engine="batched", stats=st)
     rs = run_montecarlo(cfg, 3, seed=4, progress=False, engine="scalar")
-    assert st["engine"] == "batched" and st["scalar_reruns"] == 0
+    # Runs the supervisor screen flags are re-flown on the scalar engine (its verdict); the
+    # others come from the batched engine.
+    assert st["engine"] == "batched" and st["scalar_reruns"] < 3
     for a, b in zip(rb, rs):
         assert (a["seed"], a["failed"]) == (b["seed"], b["failed"])
+        assert a.get("would_abort") == b.get("would_abort")
         assert abs(a["rmse_steady_m"] - b["rmse_steady_m"]) <= 1e-9
     delayed = load_config(
         "px4_mocap", overrides=["sim.measurement=truth"], vehicle_preset="px4-sih"

@@ -29,6 +29,7 @@ from companion.reference import engaged, make_reference
 from companion.types import ControlCommand
 
 from . import rigid_kernel as rk
+from .abort_checks import Screen
 from .batched import TUNABLE, BatchResult, _Plant, _Proposed, _Quad, draw_noise
 
 
@@ -238,6 +239,9 @@ def simulate_batch_rigid(
     th_rec = np.full((n_steps, N), np.nan) if record else None
     e_max = sc.max_error_m
     L = P[:, rk.P_L]
+    # Runs the runtime supervisor might hand back: the Monte Carlo re-flies them on the scalar
+    # engine for the verdict, as for the reduced plant.
+    screen = Screen(cfg, N, h)
     with np.errstate(all="ignore"):
         for k in range(n_steps):
             t = k * h
@@ -268,6 +272,7 @@ def simulate_batch_rigid(
                 ctrl.reset(s, r)
             tilt = np.degrees(np.arccos(np.clip(-td[2], -1.0, 1.0)))
             F, T, sat, bad = ctrl.step(s, r, h)
+            screen.step(s, r.p, sat, alive & ~bad)
             tilt_max = np.where(alive & ~bad, np.maximum(tilt_max, tilt), tilt_max)
             stop = alive & bad
             diverged |= stop
@@ -349,4 +354,5 @@ def simulate_batch_rigid(
         wall_time_s=time.perf_counter() - t0,
         p_L=pl_rec,
         thrust=th_rec,
+        maybe_abort=screen.flagged,
     )
