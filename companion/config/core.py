@@ -107,14 +107,22 @@ class ThrustGainConfig(Strict):
     ``method: rls``: after the calibration window (if any) ``b_hat`` is tracked all flight by
     least squares with forgetting on a small thrust dither (control/thrust_gain.py) and the
     prefilter's ``d_z`` stays a disturbance state.
-    Needs ``prefilter.enabled`` and ``prefilter.disturbance_feed`` (else ``b_hat`` stays 1).
+    Both need ``prefilter.enabled`` and ``prefilter.disturbance_feed`` (else ``b_hat`` stays 1).
+    ``method: observer`` (the deployment path: no prefilter, the v-DO (25) as the disturbance
+    estimate; control/thrust_gain.py ``ThrustGainObserver``): ``b_hat`` takes over the v-DO's
+    vertical estimate with time constant ``observer_tau`` (the DO's state is moved into ``b_hat``,
+    so the modelled acceleration is continuous), rate-limited to ``observer_max_rate`` and
+    clamped to ``[b_min, b_max]``; loop 2's ``m_A0`` becomes ``m_A0 / b_hat`` and both DOs are fed
+    ``b_hat F_o``. ``engage_from_hover``: ``b_hat`` starts at the ratio of the hover throttle the
+    thrust model assumes to the one the autopilot was flying with at engagement (when known).
     """
 
     enabled: bool = False
     # 'calibrate': b_hat is learnt by the prefilter from its vertical correction (below, with
     # calibrate_time). 'rls': recursive least squares with forgetting on [b, d_z] all flight
     # (control/thrust_gain.py), the prefilter's d_z always a disturbance state.
-    method: Literal["calibrate", "rls"] = "calibrate"
+    # 'observer': from the v-DO's vertical estimate, no prefilter (the deployment profiles).
+    method: Literal["calibrate", "rls", "observer"] = "calibrate"
     b_min: float = Field(0.5, gt=0, description="lower clamp of b_hat")
     b_max: float = Field(2.5, gt=0, description="upper clamp of b_hat")
     max_rate: float = Field(5.0, gt=0, description="rate limit of b_hat, 1/s")
@@ -149,6 +157,25 @@ class ThrustGainConfig(Strict):
     thrust_lag: float = Field(
         0.0, ge=0, description="rls: lag of the applied thrust behind the command, s"
     )
+    observer_tau: float = Field(
+        1.5, gt=0, description="observer: time constant of b_hat taking over the v-DO's d_z, s"
+    )
+    observer_max_rate: float = Field(0.3, gt=0, description="observer: rate limit of b_hat, 1/s")
+    observer_headroom: float = Field(
+        0.2,
+        ge=0,
+        description="observer: b_hat >= m_A0 g (1 + this) / limits.thrust_max (hover thrust "
+        "headroom below the limit)",
+    )
+    # 'full': loop 2 entirely in the vehicle's newtons (m_A0 / b_hat); 'no-boost': with
+    # b_hat < 1 only gravity, feed-forward and the disturbance are, the feedback stays at m_A0
+    # (weaker rotors also give a slower attitude loop: the outer loops must not speed up).
+    observer_feedback: Literal["full", "no-boost"] = "no-boost"
+    engage_from_hover: bool = Field(
+        True,
+        description="observer: b_hat starts at the thrust model's hover throttle over the "
+        "autopilot's own hover throttle at engagement (1 when unknown)",
+    )
 
 
 class ControllerConfig(Strict):
@@ -181,6 +208,17 @@ class ControllerConfig(Strict):
     rate_ff_hz: float = Field(0.0, ge=0)
     prefilter: PrefilterConfig = PrefilterConfig()
     thrust_gain: ThrustGainConfig = ThrustGainConfig()
+
+    @model_validator(mode="after")
+    def _thrust_gain_source(self) -> ControllerConfig:
+        tg, pf = self.thrust_gain, self.prefilter
+        if tg.enabled and tg.method == "observer" and pf.enabled and pf.disturbance_feed:
+            raise ValueError(
+                "controller.thrust_gain.method observer learns b_hat from the v-DO, but "
+                "controller.prefilter.disturbance_feed replaces the v-DO by the prefilter: use "
+                "method calibrate or rls with the prefilter, or turn its disturbance_feed off"
+            )
+        return self
 
 
 class Limits(Strict):

@@ -43,6 +43,13 @@ class FiniteTimeObserver:
         self.d_hat = d
         self.d_out = d
 
+    def shift(self, a: Vec3) -> None:
+        """Take ``a`` out of the estimate (and its filtered output): a model term of the same
+        size has just been added to ``f`` (e.g. a thrust-gain estimate taking over its share)."""
+        dh, do = self.d_hat, self.d_out
+        self.d_hat = (dh[0] - a[0], dh[1] - a[1], dh[2] - a[2])
+        self.d_out = (do[0] - a[0], do[1] - a[1], do[2] - a[2])
+
     def update(self, x: Vec3, f: Vec3, h: float, hold: bool = False) -> Vec3:
         """Advance with measurement ``x`` and known part ``f`` of ``x_dot``; returns the estimate.
 

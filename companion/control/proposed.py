@@ -28,7 +28,7 @@ from companion.types import ControlCommand, RefPoint, SlungState, Vec3
 from .base import saturate_force
 from .observers import FiniteTimeObserver
 from .prefilter import LoadStateFilter
-from .thrust_gain import ThrustGainRLS
+from .thrust_gain import ThrustGainObserver, ThrustGainRLS
 
 
 def _rotate(v: Vec3, w: Vec3, h: float) -> Vec3:
@@ -68,8 +68,11 @@ class CompositeBackstepping:
         self.do_M = FiniteTimeObserver(cfg.controller.observer, cfg.controller.observer.max_moment)
         pf = cfg.controller.prefilter
         tg = cfg.controller.thrust_gain
+        tg_obs = tg.enabled and tg.method == "observer"
         self.pf = (
-            LoadStateFilter(pf, 1.0 / cfg.sim.control_rate, tg if self.observers else None)
+            LoadStateFilter(
+                pf, 1.0 / cfg.sim.control_rate, tg if self.observers and not tg_obs else None
+            )
             if pf.enabled
             else None
         )
@@ -77,7 +80,21 @@ class CompositeBackstepping:
         self.pf_d = pf.disturbance_feed and self.pf is not None
         # Thrust-gain estimate b_hat (controller.thrust_gain): lives in the prefilter, which must
         # also be the disturbance feed (its d_z is what b_hat replaces).
-        self.tg = tg.enabled and self.pf_d and self.observers
+        self.tg = tg.enabled and self.pf_d and self.observers and not tg_obs
+        # method 'observer': b_hat from the v-DO (the deployment path, no prefilter).
+        self.tgo = (
+            ThrustGainObserver(
+                tg,
+                self.g,
+                self.m_A0 * self.g,
+                cfg.limits.thrust_max if cfg.limits.saturate else math.inf,
+            )
+            if tg_obs and self.observers and not self.pf_d
+            else None
+        )
+        self.tgo_hover = tg.engage_from_hover
+        self.tgo_noboost = tg.observer_feedback == "no-boost"
+        self.b_engage = 1.0
         # method 'rls': b_hat from recursive least squares (control/thrust_gain.py), fed to the
         # prefilter every sample; r and u_z of the interval that ends at the next sample.
         self.rls = ThrustGainRLS(tg) if self.tg and tg.method == "rls" else None
@@ -125,6 +142,8 @@ class CompositeBackstepping:
         kp, kv, m, g = self.k_p, self.k_v, self.m_A0, self.g
         if self.tg:  # loop 2 in newtons of the vehicle that gets b x the nominal acceleration
             m = m / self.pf.b  # type: ignore[union-attr]
+        elif self.tgo is not None:
+            m = m / self.tgo.b
         pd, vd, ad = r.p, r.v, r.a
         epx, epy, epz = p[0] - pd[0], p[1] - pd[1], p[2] - pd[2]
         evx = v[0] - (-kp * epx + vd[0])
@@ -163,6 +182,15 @@ class CompositeBackstepping:
             ftx = m * (-kv * evx + kp2 * epx - kp * evx + ad[0]) - m * dF[0]
             fty = m * (-kv * evy + kp2 * epy - kp * evy + ad[1]) - m * dF[1]
             ftz = m * (-kv * evz - g + kp2 * epz - kp * evz + ad[2]) - m * dF[2]
+        if self.tgo is not None and self.tgo_noboost and self.tgo.b < 1.0:
+            # b_hat < 1 (weaker rotors or a heavier vehicle): gravity, feed-forward and the
+            # disturbance in the vehicle's newtons (m_A0 / b_hat), the feedback at m_A0: rotors
+            # that give less thrust give less torque too, the attitude loop is slower, and
+            # loops 1-2 must not speed up past it. F = m_fb (a - a_ff) + m a_ff.
+            k, mm = self.m_A0 / m, m - self.m_A0
+            ftx = k * ftx + mm * (ad[0] - dF[0])
+            fty = k * fty + mm * (ad[1] - dF[1])
+            ftz = k * ftz + mm * (ad[2] - g - dF[2])
         if ftz > self.eps_t:
             ftz = self.eps_t
         if self.sat_targets:
@@ -186,6 +214,8 @@ class CompositeBackstepping:
             self.rls.reset()
             self._r_prev, self._u_prev, self._z_prev = (0.0, 0.0, 0.0), 0.0, 0.0
             self._seeded = False
+        if self.tgo is not None:
+            self.tgo.reset(self.b_engage if self.tgo_hover else 1.0)
         _, _, F_t, q_t = self._targets(state.p_L, state.v_L, ref)
         self.F_tf = F_t
         self.ff_f = (0.0, 0.0, 0.0)
@@ -236,8 +266,11 @@ class CompositeBackstepping:
         else:
             p, v = state.p_L, state.v_L
         tg = self.tg
-        b = pf.b if tg else 1.0  # type: ignore[union-attr]
-        mql = m_Q * l / b if tg and self.scale4 else m_Q * l
+        tgo = self.tgo
+        b = pf.b if tg else (tgo.b if tgo is not None else 1.0)  # type: ignore[union-attr]
+        mql = m_Q * l / b if (tg or tgo is not None) and self.scale4 else m_Q * l
+        if tgo is not None and self.tgo_noboost and b < 1.0:
+            mql = m_Q * l  # as loop 2's feedback: no faster than the weaker rotors' attitude loop
         e_p, e_v, F_t, q_t = self._targets(p, v, ref)
         if self.a_tf > 0.0:  # optional low-pass of the target force ahead of the filter (28)
             a, o = 1.0 - math.exp(-self.a_tf * dt), self.F_tf
@@ -314,6 +347,19 @@ class CompositeBackstepping:
                 self._update_observers(state, v, u, (b * Fo[0], b * Fo[1], b * Fo[2]), dt, hold)
                 pf.set_input(u, (ft * qx, ft * qy, ft * qz))  # type: ignore[union-attr]
                 self._r_prev, self._u_prev, self._z_prev = (ft * qx, ft * qy, ft * qz), u[2], zeta
+            elif tgo is not None:
+                # v_L_dot = b r + u as above, with b_hat; then b_hat takes its share of d_z.
+                ft = (qx * Fo[0] + qy * Fo[1] + qz * Fo[2]) / self.m_A0
+                rad = b * ft - m_Q * l * w2 / self.m_A0
+                u = (rad * qx, rad * qy, rad * qz + self.g)
+                self._update_observers(state, v, u, (b * Fo[0], b * Fo[1], b * Fo[2]), dt, hold)
+                if not hold:
+                    r_n = (ft * qx, ft * qy, ft * qz)
+                    db = tgo.transfer(self.do_F.d_out, r_n, dt)
+                    if db != 0.0:
+                        self.do_F.shift((db * r_n[0], db * r_n[1], db * r_n[2]))
+                if pf is not None:
+                    pf.set_input(u)
             else:
                 rad = (qx * Fo[0] + qy * Fo[1] + qz * Fo[2] - m_Q * l * w2) / self.m_A0
                 u = (rad * qx, rad * qy, rad * qz + self.g)  # known part of v_L_dot (9)
@@ -338,6 +384,26 @@ class CompositeBackstepping:
             dist_M=dM,
             saturated=sat,
         )
+
+    @property
+    def thrust_gain(self) -> float:
+        """The thrust-gain estimate ``b_hat`` in use (1 when none is estimated)."""
+        if self.tg:
+            return self.pf.b  # type: ignore[union-attr]
+        return self.tgo.b if self.tgo is not None else 1.0
+
+    def set_engage_hover(self, assumed: float | None, actual: float | None) -> None:
+        """The hover throttle the thrust model converts with (``assumed``) and the one the
+        autopilot was holding the vehicle with before engagement (``actual``): the next
+        :meth:`reset` starts ``b_hat`` at their ratio (method observer, ``engage_from_hover``),
+        so the first command holds the vehicle where the autopilot did. Unknown or implausible
+        (outside [b_min, b_max] after the clamp): 1."""
+        b0 = 1.0
+        if assumed is not None and actual is not None and actual > 0.0 and assumed > 0.0:
+            r = assumed / actual
+            if math.isfinite(r):
+                b0 = r
+        self.b_engage = b0
 
     def dist_F_hat(self) -> Vec3:
         d = self.pf.d if self.pf_d else self.do_F.d_out  # type: ignore[union-attr]

@@ -196,3 +196,64 @@ class ThrustGainRLS:
 
 def _variance(e2: float, s_zz: float, s_zx: float) -> float:
     return e2 * s_zz / (s_zx * s_zx) if s_zx > 0.0 else math.inf
+
+
+class ThrustGainObserver:
+    """``controller.thrust_gain.method: observer``: ``b_hat`` from the v-DO (25), for the
+    deployment path (no prefilter, mocap measurement).
+
+    With the DO fed ``b_hat F_o``, its vertical estimate is ``d_z = (b - b_hat) r_z + d_z,true``
+    (``r`` the nominal thrust acceleration ``(q.F_o) q / m_A0``). Each sample moves the share
+    ``h / observer_tau`` of it into the gain, ``db = (h / tau) d_z / r_z``, rate-limited to
+    ``observer_max_rate`` and with ``b_hat`` clamped to ``[b_min, b_max]``, and takes the same
+    acceleration ``db r`` out of the DO's state (:meth:`transfer`), so the modelled
+    ``b_hat r + d`` is continuous: no transient at a transfer, and at rest ``d_z -> 0``. The DO's
+    clamp (``observer.max_force``) then bounds only the residual, not the whole thrust error (on
+    the 3 kg ArduPilot preset a 30 % thrust error is 9 N against a 5 N clamp).
+
+    What ``b_hat`` cannot tell apart at constant thrust: a steady vertical force (it is taken as
+    a gain, as the calibrate method does). Gated: no update while ``|r_z| < min_accel g``, beyond
+    ``max_tilt_deg`` or while the DO is held (saturation). Pure, plain floats.
+    """
+
+    __slots__ = ("b", "k", "rate", "lo", "hi", "lim", "cos2")
+
+    def __init__(
+        self,
+        cfg: ThrustGainConfig,
+        g: float = 9.81,
+        hover_thrust: float = 0.0,
+        thrust_max: float = math.inf,
+    ) -> None:
+        self.k = 1.0 / cfg.observer_tau
+        self.rate = cfg.observer_max_rate
+        # b_hat never asks for a hover thrust (the nominal m_A0 g / b_hat) above thrust_max /
+        # (1 + observer_headroom): a vehicle that cannot hover within the limits is left to the
+        # DO's clamp, instead of b_hat chasing the actuators into saturation.
+        b_lo = hover_thrust * (1.0 + cfg.observer_headroom) / thrust_max
+        self.lo, self.hi = max(cfg.b_min, b_lo), cfg.b_max
+        self.lim = cfg.min_accel * g
+        c = math.cos(math.radians(cfg.max_tilt_deg))
+        self.cos2 = c * c
+        self.b = 1.0
+
+    def reset(self, b0: float = 1.0) -> None:
+        """Start at ``b0`` (clamped; 1 when not finite)."""
+        b0 = b0 if math.isfinite(b0) else 1.0
+        self.b = min(max(b0, self.lo), self.hi)
+
+    def transfer(self, d: Vec3, r: Vec3, h: float) -> float:
+        """One sample: ``d`` the DO's estimate (m/s^2) after its update, ``r`` the nominal thrust
+        acceleration it was fed with (before ``b_hat``). Returns ``db`` (the caller subtracts
+        ``db r`` from the DO's state); ``b`` is the new estimate."""
+        rz = r[2]
+        if abs(rz) < self.lim or rz * rz < self.cos2 * (r[0] * r[0] + r[1] * r[1] + rz * rz):
+            return 0.0
+        db = self.k * h * d[2] / rz
+        if not math.isfinite(db):
+            return 0.0
+        lim = self.rate * h
+        db = lim if db > lim else (-lim if db < -lim else db)
+        bn = min(max(self.b + db, self.lo), self.hi)
+        db, self.b = bn - self.b, bn
+        return db

@@ -83,6 +83,8 @@ def unsupported(cfg: Config) -> list[str]:
     tg = c.thrust_gain
     if c.type != "quad" and c.prefilter.enabled and tg.enabled and tg.method == "rls":
         why.append("controller.thrust_gain.method rls (only 'calibrate')")
+    if c.type != "quad" and tg.enabled and tg.method == "observer":
+        why.append("controller.thrust_gain.method observer (only 'calibrate')")
     return why
 
 
