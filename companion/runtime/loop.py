@@ -190,6 +190,9 @@ class Runtime:
         # What the autopilot says (filled by the preflight): hover throttle, angle boost.
         self.autopilot_params: dict[str, float | None] = {}
         self.ap_hover_throttle: float | None = None
+        # The autopilot's own hover parameter as read, override or not (thrust_gain observer:
+        # b_hat starts at thrust model's hover throttle / this one at engagement).
+        self.ap_hover_param: float | None = None
         self.angle_boost_active = False
         self.autopilot_fallback: str | None = None
         self.handback_fallback_used: str | None = None
@@ -593,6 +596,7 @@ class Runtime:
         if hov is not None and not 0.0 < hov < 1.0:
             log.warning("%s = %g is not a throttle in (0, 1): ignored", hover_name, hov)
             hov = None
+        self.ap_hover_param = hov
         if tm.hover_throttle is not None:
             if hov is not None and abs(hov - tm.hover_throttle) > 0.1 * tm.hover_throttle:
                 log.warning(
@@ -759,6 +763,9 @@ class Runtime:
             stream = NONE  # no thrust model yet: the preflight gates this, never stream blind
         if act.engage and st is not None:
             self.mission = self._make_mission(st.p_L)
+            engage_hover = getattr(self.controller, "set_engage_hover", None)
+            if engage_hover is not None and conv is not None:
+                engage_hover(conv.map.hover_throttle, self.ap_hover_param)
             self.controller.reset(st, self.mission.sample(0.0))
             sup.engage(now)
             self._t_last_step = None

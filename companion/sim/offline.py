@@ -112,6 +112,21 @@ def _mocap_state(
     return e.state
 
 
+def autopilot_hover_param(cfg: Config, airframe: Airframe) -> float | None:
+    """The hover throttle parameter ``companion run`` would read from this vehicle's autopilot
+    after the pilot's hover: ArduPilot learns MOT_THST_HOVER in flight (MOT_HOVER_LEARN 1/2,
+    AP_MotorsMulticopter::update_throttle_hover: a 10 s filter in a level hover, kept within
+    [0.125, 0.6875]), so it is the vehicle's true hover throttle; PX4's hover thrust estimator
+    publishes only a uORB topic (hover_thrust_estimate, not MAVLink) and never writes
+    MPC_THR_HOVER, so it is the configured parameter (sim_vehicle.hover_throttle)."""
+    name = airframe.inner_name
+    if name == "ardupilot" and cfg.plant.ardupilot.MOT_HOVER_LEARN > 0:
+        return min(max(airframe.hover_throttle, 0.125), 0.6875)
+    if name == "px4":
+        return cfg.sim_vehicle.hover_throttle
+    return None
+
+
 def simulate(
     cfg: Config, seed: int | None = None, controller: Controller | None = None
 ) -> SimResult:
@@ -198,6 +213,10 @@ def simulate(
         r_traj = ref.sample(t)
         r = engage.blend(t, r_traj) if engage is not None else r_traj
         if k == 0:
+            engage_hover = getattr(ctrl, "set_engage_hover", None)
+            if engage_hover is not None and airframe is not None:
+                # What companion run reads at start: the autopilot's hover parameter.
+                engage_hover(conv.map.hover_throttle, autopilot_hover_param(cfg, airframe))
             ctrl.reset(state, r)
         try:
             cmd = ctrl.step(state, r, h)
