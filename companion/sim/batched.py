@@ -85,6 +85,11 @@ def unsupported(cfg: Config) -> list[str]:
         why.append("controller.thrust_gain.method rls (only 'calibrate')")
     if c.type != "quad" and tg.enabled and tg.method == "observer":
         why.append("controller.thrust_gain.method observer (only 'calibrate')")
+    from companion.model.sensing import delays_active, noise_active
+
+    d = cfg.plant.delays
+    if delays_active(d) or noise_active(d):
+        why.append("plant.delays (no delay lines or IMU noise: only the ideal loop)")
     return why
 
 
