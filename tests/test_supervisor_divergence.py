@@ -228,8 +228,9 @@ def oscillating(amplitude: Callable[[float], float], period: float = 0.6):
 
 def test_growing_tracking_error_aborts_before_the_bound() -> None:
     # The hover failure on real firmware: a swing of period ~0.6 s growing at 35 %/s.
+    # Engaged on the trajectory (no blend, so no engagement grace: tests/test_engage.py).
     err = oscillating(lambda t: 0.15 * math.exp(0.35 * t))
-    sup = engaged_sup(room())
+    sup = engaged_sup(room("mission.blend_s=0"))
     steps = ((t, est(t, (0, 0, -2.0)), cmd(err(t))) for t in times(8.0))
     t, h, _ = first_abort(sup, steps)
     assert sup.check == CHECK_GROWTH, h.reason
@@ -237,7 +238,7 @@ def test_growing_tracking_error_aborts_before_the_bound() -> None:
     assert 4.0 <= t <= 4.1 and err(t) < 1.0  # four rising 1 s blocks, well before the 1 m bound
     # A steady oscillation, a decaying one and a slow drift below the floor never trip it.
     for amp in (lambda t: 0.5, lambda t: 0.8 * math.exp(-0.3 * t), lambda t: 0.05 + 0.03 * t):
-        sup = engaged_sup(room())
+        sup = engaged_sup(room("mission.blend_s=0"))
         steps = ((t, est(t, (0, 0, -2.0)), cmd(oscillating(amp)(t))) for t in times(8.0))
         assert first_abort(sup, steps) is None
 

@@ -170,6 +170,12 @@ class SupervisorConfig(Strict):
         "pendulum period, 0.8 s for a 0.6 m cable)",
     )
     track_growth_floor_m: float = Field(0.3, ge=0, description="m: growth below this is ignored")
+    track_growth_grace: float = Field(
+        1.0,
+        ge=0,
+        description="x mission.blend_s after engagement: the growth check records the error's "
+        "peak and growth counts only above it (0: from the first command, the old check)",
+    )
     track_growth_ratio: float = Field(
         1.5, ge=1, description="last envelope / first envelope of the growing run"
     )

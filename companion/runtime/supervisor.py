@@ -24,6 +24,10 @@ vehicle reach the ground inside a geofence whose bottom was the floor):
   ``ControlCommand.saturated``, or the gate's clamp) over a sliding window;
 * tracking error (engaged): ``|e_p|`` above a bound for a hold time, or its envelope (maximum per
   block) rising block after block for ``track_growth_s`` to above a floor value and by a ratio.
+  The engagement's transient is not growth: for ``track_growth_grace`` x ``mission.blend_s``
+  after :meth:`Supervisor.engage` the growth check only records the error's peak, and after
+  that a growing envelope counts only once it passes that peak (a normal engagement's error
+  decays from it; a divergence grows past it). The other checks stay armed throughout.
 
 The estimate-based ones also read ``wait`` before engagement (do not engage near the floor, with
 the load swinging or the vehicle still climbing); the command-based ones are fed by
@@ -148,6 +152,9 @@ class Supervisor:
         )
         self.growth_floor = s.track_growth_floor_m
         self.growth_ratio = s.track_growth_ratio
+        # Engagement: for track_growth_grace x mission.blend_s the growth check only records the
+        # error's peak; after it, growth counts only once the envelope passes that peak.
+        self.growth_grace = s.track_growth_grace * cfg.mission.blend_s
         self.level = OK
         self.reason = ""
         self.check = ""
@@ -172,6 +179,7 @@ class Supervisor:
         self._block_t0: float | None = None
         self._block_max = 0.0
         self._blocks: deque[float] = deque(maxlen=(self.growth_blocks or 0) + 1)
+        self._engage_peak = 0.0  # max |e_p| over the engagement's grace period
 
     # -- health ----------------------------------------------------------------------------------
     def _set(self, now: float, level: str, reason: str, check: str = "") -> Health:
@@ -223,6 +231,10 @@ class Supervisor:
             elif self._t_err_high is None:
                 self._t_err_high = now
         if self.growth_blocks is None:
+            return
+        if now - self._t_engaged < self.growth_grace:
+            if err > self._engage_peak:
+                self._engage_peak = err
             return
         if self._block_t0 is None:
             self._block_t0, self._block_max = now, err
@@ -403,7 +415,8 @@ class Supervisor:
         b = self._blocks
         if self.growth_blocks is not None and len(b) == b.maxlen:
             rising = all(b[k + 1] > b[k] for k in range(len(b) - 1))
-            if rising and b[-1] > self.growth_floor and b[-1] >= self.growth_ratio * b[0]:
+            top = max(self.growth_floor, self._engage_peak)
+            if rising and b[-1] > top and b[-1] >= self.growth_ratio * b[0]:
                 span = self.growth_blocks * self.growth_block
                 return (
                     f"tracking error growing: envelope {b[0]:.2f} -> {b[-1]:.2f} m over {span:g} s",
