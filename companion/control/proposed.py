@@ -355,7 +355,7 @@ class CompositeBackstepping:
                 self._update_observers(state, v, u, (b * Fo[0], b * Fo[1], b * Fo[2]), dt, hold)
                 if not hold:
                     r_n = (ft * qx, ft * qy, ft * qz)
-                    db = tgo.transfer(self.do_F.d_out, r_n, dt)
+                    db = tgo.transfer(self.do_F.d_out, r_n, dt, T)
                     if db != 0.0:
                         self.do_F.shift((db * r_n[0], db * r_n[1], db * r_n[2]))
                 if pf is not None:

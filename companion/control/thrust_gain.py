@@ -213,10 +213,11 @@ class ThrustGainObserver:
 
     What ``b_hat`` cannot tell apart at constant thrust: a steady vertical force (it is taken as
     a gain, as the calibrate method does). Gated: no update while ``|r_z| < min_accel g``, beyond
-    ``max_tilt_deg`` or while the DO is held (saturation). Pure, plain floats.
+    ``max_tilt_deg``, while the DO is held (saturation) or while the thrust command is above
+    ``thrust_max / (1 + observer_headroom)``. Pure, plain floats.
     """
 
-    __slots__ = ("b", "k", "rate", "lo", "hi", "lim", "cos2")
+    __slots__ = ("b", "k", "rate", "lo", "hi", "lim", "cos2", "t_gate")
 
     def __init__(
         self,
@@ -232,6 +233,9 @@ class ThrustGainObserver:
         # DO's clamp, instead of b_hat chasing the actuators into saturation.
         b_lo = hover_thrust * (1.0 + cfg.observer_headroom) / thrust_max
         self.lo, self.hi = max(cfg.b_min, b_lo), cfg.b_max
+        # Nor does it learn while the thrust command is in that top band: near full throttle the
+        # autopilot's mixer gives up collective for attitude (a thrust deficit that is not a gain).
+        self.t_gate = thrust_max / (1.0 + cfg.observer_headroom)
         self.lim = cfg.min_accel * g
         c = math.cos(math.radians(cfg.max_tilt_deg))
         self.cos2 = c * c
@@ -242,10 +246,12 @@ class ThrustGainObserver:
         b0 = b0 if math.isfinite(b0) else 1.0
         self.b = min(max(b0, self.lo), self.hi)
 
-    def transfer(self, d: Vec3, r: Vec3, h: float) -> float:
+    def transfer(self, d: Vec3, r: Vec3, h: float, thrust: float = 0.0) -> float:
         """One sample: ``d`` the DO's estimate (m/s^2) after its update, ``r`` the nominal thrust
-        acceleration it was fed with (before ``b_hat``). Returns ``db`` (the caller subtracts
-        ``db r`` from the DO's state); ``b`` is the new estimate."""
+        acceleration it was fed with (before ``b_hat``), ``thrust`` the command (N). Returns
+        ``db`` (the caller subtracts ``db r`` from the DO's state); ``b`` is the new estimate."""
+        if thrust > self.t_gate:
+            return 0.0
         rz = r[2]
         if abs(rz) < self.lim or rz * rz < self.cos2 * (r[0] * r[0] + r[1] * r[1] + rz * rz):
             return 0.0
