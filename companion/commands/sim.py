@@ -26,6 +26,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", metavar="DIR", help="write PNG figures to DIR")
     p.add_argument("--log", metavar="FILE", help="write the time series as CSV")
     p.add_argument(
+        "--flight-log",
+        metavar="FILE",
+        help="also write the flight-log CSV of companion run (what companion identify and plot read)",
+    )
+    p.add_argument(
         "-v",
         "--verbose",
         action="store_true",
@@ -41,6 +46,7 @@ def _clean(v: object) -> object:
 
 
 def main(args: argparse.Namespace) -> int:
+    from companion.sim.abort_checks import AbortMonitor, verdict_dict
     from companion.sim.metrics import compute_metrics
     from companion.sim.offline import simulate
     from companion.sim.scenarios import with_scenario
@@ -65,13 +71,28 @@ def main(args: argparse.Namespace) -> int:
         print(f"warning: {w}", file=sys.stderr)
     for n in loaded.notes if args.verbose else ():
         print(f"note: {n}", file=sys.stderr)
-    res = simulate(cfg, seed=args.seed)
+    flightlog = None
+    if args.flight_log:
+        from companion.runtime.flightlog import FlightLog
+
+        flightlog = FlightLog(args.flight_log)
+    mon = AbortMonitor(cfg)
+    try:
+        res = simulate(cfg, seed=args.seed, flightlog=flightlog, monitor=mon)
+    finally:
+        if flightlog is not None:
+            flightlog.close()
     m = compute_metrics(res, steady_after=cfg.scenario.steady_after)
+    # What companion run's supervisor would have done with this run (the metrics fly it on).
+    m["would_abort"] = verdict_dict(mon)
+    m["notes"] = m["notes"] + mon.notes
     if args.log:
         from companion.sim.export import write_csv
 
         write_csv(res, args.log)
         m["log_path"] = args.log
+    if args.flight_log:
+        m["flight_log_path"] = args.flight_log
     if args.plot:
         from companion.plots import plot_sim
 
@@ -89,10 +110,18 @@ def main(args: argparse.Namespace) -> int:
             f"{m['do_error_force_n']:.3f} N / {m['do_error_moment']:.3f} rad/s^2, "
             f"wall {m['wall_time_s']:.2f} s"
         )
+        wa = m["would_abort"]
+        if wa is not None:
+            print(
+                f"would_abort: companion run would hand this run back at t = {wa['t_s']:.2f} s "
+                f"({wa['check']}: {wa['reason']}); the metrics above fly on"
+            )
         for n in m["notes"]:
             print(f"note: {n}")
         if args.log:
             print(f"log: {args.log}")
+        if args.flight_log:
+            print(f"flight log: {args.flight_log}")
         for p in m.get("plots", []):
             print(f"plot: {p}")
     return 1 if m["diverged"] else 0

@@ -14,7 +14,8 @@ Per run, besides the plant factors and the seed: the searched controller values 
 ``TUNABLE`` (``params``: a tuner's candidates share one batch) and a scale on the scenario's noise
 (``noise_scale``: 0 flies a run noise-free, so the nominal case and the noisy Monte Carlo of one
 scenario share a batch too).
-Not covered: the rigid-body plant, mocap measurement, ``thrust_gain.method: rls`` and the slack
+The rigid-body plant behind the PX4 inner loop runs on companion/sim/batched_rigid.py (numba;
+``unsupported`` then names what that engine does not cover). Not covered: mocap measurement, ``thrust_gain.method: rls`` and the slack
 (two-body) phase: a run whose cable tension goes negative with ``plant.slack_model`` is flagged
 ``needs_scalar`` so that the caller re-runs it on the scalar engine.
 
@@ -39,6 +40,7 @@ import numpy as np
 from companion.config import Config
 from companion.model.schedule import sag_factor_at
 from companion.reference import engaged, make_reference
+from companion.sim.abort_checks import Screen
 
 _TINY = 1e-9
 
@@ -72,6 +74,10 @@ def _pow2(a: np.ndarray) -> np.ndarray:
 
 def unsupported(cfg: Config) -> list[str]:
     """Why ``cfg`` cannot run on the batched engine (empty: it can)."""
+    if cfg.plant.model == "rigid-body":  # the numba kernel of companion/sim/batched_rigid.py
+        from companion.sim.batched_rigid import unsupported_rigid
+
+        return unsupported_rigid(cfg)
     why = []
     c = cfg.controller
     if cfg.plant.model != "paper":
@@ -167,6 +173,9 @@ class BatchResult:
     wall_time_s: float
     p_L: np.ndarray | None = None  # (n_steps, N, 3), NaN after a run stopped
     thrust: np.ndarray | None = None  # (n_steps, N)
+    # Runs the runtime supervisor might hand back (companion.sim.abort_checks.Screen): the
+    # Monte Carlo flies them again on the scalar engine for the verdict.
+    maybe_abort: np.ndarray | None = None
 
 
 def _applied(fx, fy, fz, lim, project, td):  # noqa: ANN001, ANN202 - arrays
@@ -897,6 +906,10 @@ def simulate_batch(
     ``unsupported(cfg)`` or on a bad key or shape."""
     import time
 
+    if cfg.plant.model == "rigid-body":
+        from companion.sim.batched_rigid import simulate_batch_rigid
+
+        return simulate_batch_rigid(cfg, seeds, factors, record, params, noise_scale)
     why = unsupported(cfg)
     if why:
         raise ValueError("batched engine cannot run this config: " + "; ".join(why))
@@ -946,6 +959,7 @@ def simulate_batch(
     pl_rec = np.full((n_steps, N, 3), np.nan) if record else None
     th_rec = np.full((n_steps, N), np.nan) if record else None
     e_max = sc.max_error_m
+    screen = Screen(cfg, N, h)
     with np.errstate(all="ignore"):
         for k in range(n_steps):
             t = k * h
@@ -978,6 +992,7 @@ def simulate_batch(
             tdz = s["td"][2]
             tilt = np.degrees(np.arccos(np.clip(-tdz, -1.0, 1.0)))
             F, T, sat, bad = ctrl.step(s, r, h)
+            screen.step(s, r.p, sat, alive & ~bad)
             tilt_max = np.where(alive & ~bad, np.maximum(tilt_max, tilt), tilt_max)
             stop = alive & bad
             diverged |= stop
@@ -1028,4 +1043,5 @@ def simulate_batch(
         wall_time_s=time.perf_counter() - t0,
         p_L=pl_rec,
         thrust=th_rec,
+        maybe_abort=screen.flagged,
     )
