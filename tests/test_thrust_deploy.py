@@ -154,6 +154,10 @@ def test_defaults_keep_todays_behaviour_and_batched_names_the_observer() -> None
     cfg = load_config("robust", ["controller.thrust_gain.method=observer",
                                  "controller.prefilter.disturbance_feed=false"]).config  # fmt: skip
     assert any("observer" in w for w in unsupported(cfg))
+    from companion.sim.batched_rigid import unsupported_rigid
+
+    rigid = load_config("px4_mocap", [*ON, "sim.measurement=truth"], vehicle_preset="px4-sih")
+    assert any("observer" in w for w in unsupported_rigid(rigid.config))
     off = load_config("px4_mocap", [], vehicle_preset="px4-sih").config
     assert not off.controller.thrust_gain.enabled
     c = make_controller(off)
