@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "mocap-probe": "mocap_probe",
     "montecarlo": "montecarlo",
     "tune": "tune",
+    "design": "design",
 }
 
 

@@ -13,6 +13,17 @@ truth and the controller's nominal model set together, so the two agree unless a
   0.39. SITL's ``quad`` is a **plus** frame (Tools/autotest/pysim/vehicleinfo.py, FRAME_TYPE 0);
   this plant is an X frame, as SITL's ``-f X``: start SITL with that frame to compare.
 - ``paper``: the paper's 0.21 kg vehicle (Section 4) with a plausible airframe of that size.
+- ``x500-px4`` / ``x500-ardupilot``: the field's common size (issue 16, item 7), a Holybro
+  X500-class quadrotor as PX4's Gazebo model describes it (PX4/PX4-gazebo-models,
+  ``models/x500_base/model.sdf`` and ``models/x500/model.sdf``): 2.0 kg, inertia
+  diag(0.02167, 0.02167, 0.04) kg m^2, rotors at (+-0.174, +-0.174) m (0.246 m centre to rotor),
+  ``motorConstant`` 8.54858e-6 N/(rad/s)^2 at ``maxRotVelocity`` 1000 rad/s = 8.55 N per rotor,
+  ``momentConstant`` 0.016 m (0.137 N m), ``timeConstantUp``/``Down`` 0.0125/0.025 s (0.02 here),
+  ``rotorDragCoefficient`` 8.06e-5 N/(m/s) per rad/s (~0.25 N/(m/s) for the four at hover). The
+  load is 0.2 kg on 0.8 m (the literature's 0.1-0.3 kg on 0.5-1.0 m). The PX4 variant flies
+  PX4's inner loop with its defaults (linear thrust, THR_MDL_FAC 0), the ArduPilot variant
+  ArduPilot's with ``MOT_THST_EXPO`` 0.65 on a matching rotor curve (thrust-linearised). The
+  hover throttle is the weight with the load over the four rotors' 34.2 N: 0.631.
 
 Each preset also carries the experiment's load (0.05 kg on 0.4 m, paper Section 5) for the SITL
 vehicles with a physical drag of that load (``LOAD_DRAG``), the limits and the thrust model of
@@ -118,6 +129,46 @@ PRESETS: dict[str, dict[str, Any]] = {
         "thrust_model": {"kind": "linear", "hover_throttle": 0.368, "hover_thrust": None},
     },
 }
+
+
+def _x500(autopilot: str) -> dict[str, Any]:
+    """The X500-class preset for ``autopilot`` (see the module docstring for the sources)."""
+    ardu = autopilot == "ardupilot"
+    m_q, m_l, l = 2.0, 0.2, 0.8
+    full = 4.0 * 8.54858e-6 * 1000.0**2  # N
+    hover = round((m_q + m_l) * 9.81 / full, 4)
+    return {
+        "vehicle": {"quad_mass": m_q, "load_mass": m_l, "cable_length": l},
+        "plant": {
+            "model": "rigid-body",
+            "quad_mass": m_q,
+            "load_mass": m_l,
+            "cable_length": l,
+            "load_drag": LOAD_DRAG,
+            "thrust_max": full,
+            "rigid_body": {
+                "inertia": [0.02167, 0.02167, 0.04],
+                "arm_length": 0.174 * math.sqrt(2.0),
+                "motor_tau": 0.02,
+                "motor_thrust_max": full / 4.0,
+                "motor_torque_max": 0.016 * full / 4.0,
+                "thrust_expo": 0.65 if ardu else 0.0,
+                "spin_min": 0.15 if ardu else 0.0,
+                "spin_max": 0.95 if ardu else 1.0,
+                "body_drag": 0.25,
+                "angular_drag": 0.005,
+            },
+        },
+        # 0.9 of the rotors' 34.2 N: 1.43 x the weight with the 0.2 kg load.
+        "limits": {"thrust_max": 30.8, "thrust_min": 4.0, "tilt_max_deg": 35.0},
+        "thrust_model": {"kind": "linear", "hover_throttle": hover, "hover_thrust": None},
+        "sim_vehicle": {"hover_throttle": hover},
+        "mavlink": {"autopilot": autopilot},
+    }
+
+
+PRESETS["x500-px4"] = _x500("px4")
+PRESETS["x500-ardupilot"] = _x500("ardupilot")
 
 
 def preset(name: str) -> dict[str, Any]:

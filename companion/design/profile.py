@@ -1,0 +1,233 @@
+"""``companion design``'s computation: from a resolved config (the vehicle ``sim`` would fly) to the
+sections of a designed profile and the text of its header (issue 16, item 2).
+
+Inputs read: ``vehicle.*`` (the nominal masses and cable), ``limits.thrust_max``/``thrust_min``/
+``tilt_max_deg`` (what the vehicle may be asked for), ``plant.rigid_body`` (the rotors' full
+thrust and lag, the firmware model's attitude response: design/inner.py) or ``plant.identified``,
+``plant.delays`` and ``runtime.rate_hz`` (the loop's delays), ``estimator.*`` (its cutoffs),
+``thrust_model`` (kept, its hover throttle recomputed for the designed mass on a rigid-body plant).
+Gains: design/optimize.py on the linear model of design/linear.py.
+
+Pure: no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from companion.config import Config
+
+from .inner import Response, attitude_response, thrust_response
+from .linear import Gains, Plant
+from .optimize import PROOF_BOUNDS, Design, design_gains
+
+THRUST_HEADROOM = 1.15  # limits.thrust_max must exceed the weight by this much
+TILT_THRUST = 1.1  # at full tilt, thrust_max must still give this much of the weight upwards
+TILT_CAP_DEG = 35.0
+
+
+class DesignError(ValueError):
+    """Bad input for a design: the message starts with the key to fix."""
+
+
+@dataclass
+class Designed:
+    """The profile's designed sections and the header's lines."""
+
+    sections: dict[str, Any]
+    design: Design
+    attitude: Response
+    thrust: Response
+    nominal: Plant
+    header: list[str] = field(default_factory=list)
+
+
+def check_inputs(cfg: Config) -> None:
+    """DesignError naming the key when the vehicle cannot be designed for."""
+    v, lim = cfg.vehicle, cfg.limits
+    if not 0.05 <= v.cable_length <= 5.0:
+        raise DesignError(
+            f"vehicle.cable_length: {v.cable_length} m is outside the 0.05-5 m a design covers"
+        )
+    ratio = v.load_mass / v.quad_mass
+    if ratio > 1.0:
+        raise DesignError(
+            f"vehicle.load_mass: {v.load_mass} kg is heavier than the vehicle "
+            f"(vehicle.quad_mass {v.quad_mass} kg): the hover linearisation does not hold"
+        )
+    weight = (v.quad_mass + v.load_mass) * v.gravity
+    if lim.thrust_max < THRUST_HEADROOM * weight:
+        raise DesignError(
+            f"vehicle.load_mass: {v.load_mass} kg is more than the thrust allows: the weight with "
+            f"it is {weight:.2f} N and limits.thrust_max {lim.thrust_max} N leaves less than "
+            f"{THRUST_HEADROOM - 1:.0%} above it (at most "
+            f"{lim.thrust_max / THRUST_HEADROOM / v.gravity - v.quad_mass:.3f} kg of load)"
+        )
+    if cfg.plant.model == "rigid-body":
+        full = 4.0 * cfg.plant.rigid_body.motor_thrust_max
+        if full < THRUST_HEADROOM * weight:
+            raise DesignError(
+                f"plant.rigid_body.motor_thrust_max: 4 x {cfg.plant.rigid_body.motor_thrust_max} "
+                f"N cannot lift {weight:.2f} N (vehicle.quad_mass + vehicle.load_mass) with "
+                f"{THRUST_HEADROOM - 1:.0%} to spare"
+            )
+
+
+def nominal_plant(cfg: Config, att: Response, thr: Response) -> Plant:
+    """The linear model's nominal point for ``cfg``."""
+    v, dl = cfg.vehicle, cfg.plant.delays
+    h = 1.0 / cfg.runtime.rate_hz
+    half_frame = 0.5 / dl.mocap_rate_hz if dl.mocap_rate_hz else 0.0
+    half_att = 0.5 / dl.attitude_rate_hz if dl.attitude_rate_hz else 0.0
+    return Plant(
+        m_Q=v.quad_mass,
+        m_L=v.load_mass,
+        l=v.cable_length,
+        m_Q0=v.quad_mass,
+        m_L0=v.load_mass,
+        b=1.0,
+        w_att=att.bandwidth_rad_s,
+        d_att=att.delay_s,
+        z_att=att.zeta,
+        w_thr=thr.bandwidth_rad_s,
+        d_thr=thr.delay_s,
+        # One control period: the zero-order hold's half plus the sample's age.
+        d_meas=dl.mocap_latency_s + half_frame + h,
+        d_tel=dl.attitude_delay_s + half_att + h,
+        d_sp=dl.setpoint_delay_s,
+        w_v=2.0 * math.pi * cfg.estimator.velocity_cutoff_hz,
+        w_c=2.0 * math.pi * cfg.estimator.cable_rate_cutoff_hz,
+    )
+
+
+def _r(x: float, n: int = 3) -> float:
+    return float(round(x, n))
+
+
+def design_profile(cfg: Config, seed: int = 0) -> Designed:
+    """Design the gains and limits for the vehicle of ``cfg``; DesignError on bad input."""
+    check_inputs(cfg)
+    v, lim = cfg.vehicle, cfg.limits
+    att, thr = attitude_response(cfg), thrust_response(cfg)
+    nominal = nominal_plant(cfg, att, thr)
+    d = design_gains(nominal, seed=seed)
+    g: Gains = d.gains
+    weight = (v.quad_mass + v.load_mass) * v.gravity
+    cos_t = min(TILT_THRUST * weight / lim.thrust_max, 1.0)
+    tilt = min(lim.tilt_max_deg, TILT_CAP_DEG, math.degrees(math.acos(cos_t)))
+    tm: dict[str, Any] = {}
+    if cfg.plant.model == "rigid-body" and cfg.thrust_model.hover_throttle is not None:
+        # The rotors' full thrust is the throttle map's scale (both firmwares' normalised thrust
+        # is linear in newtons on these plants): the hover point of the designed mass.
+        tm["hover_throttle"] = _r(weight / (4.0 * cfg.plant.rigid_body.motor_thrust_max), 4)
+        tm["hover_thrust"] = None
+    sections: dict[str, Any] = {
+        "vehicle": {
+            "quad_mass": v.quad_mass,
+            "load_mass": v.load_mass,
+            "cable_length": v.cable_length,
+            "gravity": v.gravity,
+        },
+        "controller": {
+            "type": "proposed",
+            "gains": {
+                "k_p": _r(g.k_p),
+                "k_v": _r(g.k_v),
+                "k_q": _r(g.k_q),
+                "k_omega": _r(g.k_omega),
+                "k_f": _r(g.k_f),
+                "k_fgamma": _r(g.k_fgamma),
+            },
+            "observer": {
+                "enabled": True,
+                "k_d1": 6.0,
+                "k_d2": 8.0,
+                "variant": "boundary-layer",
+                "boundary_layer": 0.02,
+                # The disturbance a 30 % thrust or mass error makes, with room.
+                "max_force": _r(max(5.0, 0.35 * weight), 2),
+            },
+            "init": "input",
+            "project_thrust": True,
+            "attitude_lead": _r(g.lead),
+            "cable_length_filter_hz": 1.0,
+            "anti_windup": {"max_approach_speed": 1.0, "saturate_targets": True},
+        },
+        "limits": {
+            "thrust_max": lim.thrust_max,
+            "thrust_min": lim.thrust_min,
+            "tilt_max_deg": _r(tilt, 1),
+            "saturate": True,
+        },
+        "estimator": {
+            "velocity_cutoff_hz": cfg.estimator.velocity_cutoff_hz,
+            "cable_rate_cutoff_hz": cfg.estimator.cable_rate_cutoff_hz,
+        },
+    }
+    if tm:
+        sections["thrust_model"] = tm
+    out = Designed(sections, d, att, thr, nominal)
+    out.header = header_lines(cfg, out)
+    return out
+
+
+def header_lines(cfg: Config, r: Designed) -> list[str]:
+    """The comment header: inputs, method, margins, the proof's conditions."""
+    d, n, g = r.design, r.nominal, r.design.gains
+    v = cfg.vehicle
+    att = r.attitude
+    order = (
+        f"second order, natural frequency {att.bandwidth_rad_s:.2f} rad/s, damping "
+        f"{att.zeta:.2f}"
+        if att.zeta is not None
+        else f"first order, bandwidth {att.bandwidth_rad_s:.2f} rad/s"
+    )
+    lines = [
+        "Inputs:",
+        f"  vehicle: m_Q {v.quad_mass} kg, m_L {v.load_mass} kg (m_L/m_Q "
+        f"{v.load_mass / v.quad_mass:.3f}), cable {v.cable_length} m",
+        f"  thrust: limits.thrust_max {cfg.limits.thrust_max} N "
+        f"({cfg.limits.thrust_max / ((v.quad_mass + v.load_mass) * v.gravity):.2f} x weight)",
+        f"  inner loop ({cfg.plant.inner_loop}, {att.source}): {order}, delay "
+        f"{att.delay_s * 1e3:.1f} ms"
+        + (f" (fit rms {att.fit_rms:.3f} of the step)" if att.fit_rms else ""),
+        f"  thrust response ({r.thrust.source}): {r.thrust.bandwidth_rad_s:.1f} rad/s, delay "
+        f"{r.thrust.delay_s * 1e3:.1f} ms",
+        f"  delays: mocap path {n.d_meas * 1e3:.1f} ms (latency + half a frame + one "
+        f"{1e3 / cfg.runtime.rate_hz:.0f} ms control period), attitude telemetry "
+        f"{n.d_tel * 1e3:.1f} ms, set point {n.d_sp * 1e3:.1f} ms",
+        "Method (companion/design/): the hover linearisation of loops 1-4 with the estimator's",
+        "  filters, the attitude lead, the inner loop above and second-order Pade delays, both",
+        "  horizontal axes and the vertical one; gains chosen to maximise the worst decay rate",
+        "  over the 32 corners of +-30 % on m_Q, m_L, cable, thrust gain and inner-loop bandwidth",
+        "  at 1x and 2x every delay (64 plants), then the nominal decay rate (observers not in",
+        "  the model: they add integral action on top).",
+        "Margins achieved (decay rate = -max Re(lambda), 1/s; damping = least zeta):",
+        f"  nominal: decay {d.sigma_nominal:.3f}, damping {d.zeta_nominal:.3f}",
+        f"  worst of the 32 corners, nominal delays: decay {d.sigma_corners:.3f}, damping "
+        f"{d.zeta_corners:.3f}",
+        f"  worst of the 32 corners, 2x delays: decay {d.sigma_corners_2x:.3f}, damping "
+        f"{d.zeta_corners_2x:.3f}",
+        f"  worst corner: {d.worst_corner}",
+        f"  delay margin at the nominal point: stable up to {d.delay_margin:.2f} x every delay",
+        f"  thrust gain at the nominal point: stable for {d.thrust_gain_range[0]:.2f}-"
+        f"{d.thrust_gain_range[1]:.2f} x nominal",
+    ]
+    misses = [k for k, b in PROOF_BOUNDS.items() if getattr(g, k) <= b]
+    if misses:
+        lines.append(
+            "Proof's sufficient conditions (k_p > 0.5, k_v > 2, k_q > 2, k_omega > 1.5): NOT met "
+            f"by {', '.join(misses)}"
+        )
+        lines += [f"  {x}" for x in d.notes]
+    else:
+        lines.append(
+            "Proof's sufficient conditions (k_p > 0.5, k_v > 2, k_q > 2, k_omega > 1.5): met"
+        )
+    if d.sigma_corners <= 0.0 or d.sigma_corners_2x <= 0.0:
+        lines.append(
+            "WARNING: not every corner is stable in the linear model (see the margins above)"
+        )
+    return lines
