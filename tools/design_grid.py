@@ -23,8 +23,12 @@ import argparse
 import json
 import multiprocessing as mp
 import sys
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
+
+import yaml
 
 VEHICLES = ("px4-sih", "ardupilot-quad", "x500-px4", "x500-ardupilot")
 INNER = ("px4", "ardupilot")
@@ -51,7 +55,7 @@ def run_point(job: tuple) -> dict[str, Any]:
     """Design and fly one grid point (in a worker process)."""
     preset, inner, cable, ratio, latency, scenarios = job
     from companion.commands.design import default_base, profile_data
-    from companion.config import load_config, validate
+    from companion.config import load_config
     from companion.design.check import fly
     from companion.design.profile import DesignError, design_profile
 
@@ -71,15 +75,21 @@ def run_point(job: tuple) -> dict[str, Any]:
     except DesignError as exc:
         out["error"] = str(exc)
         return out
-    cfg = validate(profile_data(base, preset, None, sets, r.sections))
+    # Through a file, as companion design writes it and companion sim loads it (the preset layer
+    # is applied by load_config, not by validation alone).
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "designed.yaml"
+        data = profile_data(base, preset, None, sets, r.sections)
+        path.write_text(yaml.safe_dump(data, sort_keys=False))
+        cfg = load_config(path).config
     out["design_s"] = time.perf_counter() - t0
     out["gains"] = r.sections["controller"]["gains"]
     out["lead"] = r.sections["controller"]["attitude_lead"]
-    out["predicted_circle_m"] = 0.8 * r.design.circle_error_per_m
+    out["predicted_circle_m"] = float(0.8 * r.design.circle_error_per_m)
     out["meets_margins"] = r.design.meets
-    out["sigma_nominal"] = r.design.sigma_nominal
-    out["sigma_robust"] = r.design.sigma_robust
-    out["sigma_box"] = min(r.design.sigma_corners, r.design.sigma_corners_2x)
+    out["sigma_nominal"] = float(r.design.sigma_nominal)
+    out["sigma_robust"] = float(r.design.sigma_robust)
+    out["sigma_box"] = float(min(r.design.sigma_corners, r.design.sigma_corners_2x))
     for sc in scenarios:
         out[sc] = {"proposed": fly(cfg, sc), "quad": fly(cfg, sc, controller="quad")}
     out["wall_s"] = time.perf_counter() - t0
@@ -92,14 +102,14 @@ def judge(r: dict[str, Any]) -> dict[str, bool]:
     res = {}
     if "hover" in r:
         o, q = r["hover"]["proposed"], r["hover"]["quad"]
-        res["hover"] = (
+        res["hover"] = bool(
             not o["diverged"]
             and o["rmse_steady_m"] <= 0.05
             and o["rmse_steady_m"] <= q["rmse_steady_m"] + 0.01
         )
     if "mission-circle" in r:
         o, q = r["mission-circle"]["proposed"], r["mission-circle"]["quad"]
-        res["circle"] = (
+        res["circle"] = bool(
             not o["diverged"]
             and o["rmse_steady_m"] <= 0.10
             and o["rmse_steady_m"] < q["rmse_steady_m"]
@@ -131,7 +141,11 @@ def markdown(rows: list[dict[str, Any]], scenarios: list[str]) -> str:
             )
             continue
         ok = r["pass"]
-        verdict = "yes" if all(ok.values()) else "NO (" + ", ".join(k for k, v in ok.items() if not v) + ")"
+        verdict = (
+            "yes"
+            if all(ok.values())
+            else "NO (" + ", ".join(k for k, v in ok.items() if not v) + ")"
+        )
         lines.append(
             f"| {r['preset']} | {r['inner']} | {r['cable']} | {r['ratio']} | "
             + " | ".join(_cell(r, s) for s in scenarios)

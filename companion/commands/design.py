@@ -83,8 +83,9 @@ def main(args: argparse.Namespace) -> int:
     base = args.config or default_base(args.vehicle_preset)
     t0 = time.perf_counter()
     try:
-        loaded = load_config(base, sets, vehicle_preset=args.vehicle_preset,
-                             vehicle_file=args.vehicle)
+        loaded = load_config(
+            base, sets, vehicle_preset=args.vehicle_preset, vehicle_file=args.vehicle
+        )
         r = design_profile(loaded.config, seed=args.seed)
         data = profile_data(base, args.vehicle_preset, args.vehicle, sets, r.sections)
     except (ConfigError, DesignError) as exc:
@@ -125,8 +126,11 @@ def main(args: argparse.Namespace) -> int:
         "sigma_corners_2x": r.design.sigma_corners_2x,
         "zeta_nominal": r.design.zeta_nominal,
         "delay_margin": r.design.delay_margin,
-        "inner_loop": {"bandwidth_rad_s": r.attitude.bandwidth_rad_s, "zeta": r.attitude.zeta,
-                       "delay_s": r.attitude.delay_s},
+        "inner_loop": {
+            "bandwidth_rad_s": r.attitude.bandwidth_rad_s,
+            "zeta": r.attitude.zeta,
+            "delay_s": r.attitude.delay_s,
+        },
         "design_s": t_design,
     }
     if not args.no_check:

@@ -16,8 +16,13 @@ from companion.sim.scenarios import with_scenario
 ENGAGE_BLEND_S = 3.0
 
 
-def fly(cfg: Config, scenario: str, controller: str | None = None, duration: float | None = None,
-        sets: list[str] | None = None) -> dict[str, Any]:
+def fly(
+    cfg: Config,
+    scenario: str,
+    controller: str | None = None,
+    duration: float | None = None,
+    sets: list[str] | None = None,
+) -> dict[str, Any]:
     """Metrics of one offline run of ``scenario`` on ``cfg`` (``controller`` overrides the type)."""
     c = with_scenario(cfg, scenario, list(sets or []))
     c.sim.engage_blend_s = ENGAGE_BLEND_S

@@ -22,11 +22,9 @@ three. Pure: numpy/scipy, no I/O.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
-
-from dataclasses import replace
 
 from .linear import (
     UNCERTAIN,
@@ -131,9 +129,7 @@ def _x_of(g: Gains) -> np.ndarray:
     return np.array([math.log(v) for v in g.as_tuple()[:6]] + [g.lead])
 
 
-def design_gains(
-    nominal: Plant, spread: float = 0.3, seed: int = 0, samples: int = 150
-) -> Design:
+def design_gains(nominal: Plant, spread: float = 0.3, seed: int = 0, samples: int = 150) -> Design:
     """Optimise the gains for ``nominal`` (:func:`_score` over :func:`robust_set`): a seeded
     random search in the box of log-gains and lead, then Nelder-Mead from the best three."""
     from scipy.optimize import minimize
@@ -150,9 +146,7 @@ def design_gains(
         hi = np.array([math.log(UPPER[n]) for n in NAMES] + [LEAD_MAX])
         pool = [_x_of(_gains(_x_of(g0), lower)) for g0 in _starts(nominal)]
         pool += [lo + (hi - lo) * rng.random(len(lo)) for _ in range(samples)]
-        scored = sorted(
-            (_score(_gains(x, lower), nominal, robust), i) for i, x in enumerate(pool)
-        )
+        scored = sorted((_score(_gains(x, lower), nominal, robust), i) for i, x in enumerate(pool))
         evals += len(pool)
         best_f, best_g = math.inf, _gains(pool[scored[0][1]], lower)
         for _, i in scored[:3]:
@@ -204,5 +198,5 @@ def design_gains(
         notes=notes,
         sigma_robust=s_rob,
         circle_error_per_m=circle_error(g, nominal, OMEGA_PERF),
-        meets=f < 1.0,
+        meets=bool(f < 1.0),
     )

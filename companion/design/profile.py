@@ -179,8 +179,7 @@ def header_lines(cfg: Config, r: Designed) -> list[str]:
     v = cfg.vehicle
     att = r.attitude
     order = (
-        f"second order, natural frequency {att.bandwidth_rad_s:.2f} rad/s, damping "
-        f"{att.zeta:.2f}"
+        f"second order, natural frequency {att.bandwidth_rad_s:.2f} rad/s, damping {att.zeta:.2f}"
         if att.zeta is not None
         else f"first order, bandwidth {att.bandwidth_rad_s:.2f} rad/s"
     )

@@ -1,0 +1,133 @@
+"""``companion design`` (issue 16, item 2): the designed file loads for flight, its linear model keeps
+the margins it claims, a designed profile flies where the deployment does not, bad input names
+its key; and the inner-loop fit recovers a known response."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from companion.cli import main as cli
+from companion.config import load_config, load_for_flight
+from companion.design.check import fly
+from companion.design.inner import fit_second_order_delay, second_order_step
+from companion.design.linear import margins
+from companion.design.optimize import SIGMA_NOMINAL, SIGMA_ROBUST, ZETA_NOMINAL, robust_set
+from companion.design.profile import DesignError, design_profile
+
+LONG = ["vehicle.cable_length=1.0", "plant.cable_length=1.0", "plant.delays.mocap_latency_s=0.01"]
+
+
+@pytest.fixture(scope="module")
+def designed_long(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """px4-sih with a 1.0 m cable (the deployment limit-cycles there), designed by the CLI."""
+    out = tmp_path_factory.mktemp("design") / "long.yaml"
+    argv = ["design", "--vehicle-preset", "px4-sih", "--out", str(out), "--no-check"]
+    for s in LONG:
+        argv += ["--set", s]
+    assert cli(argv) == 0
+    return out
+
+
+def test_designed_file_passes_check_config(designed_long: Path, capsys) -> None:
+    assert cli(["check-config", str(designed_long)]) == 0
+    assert "ok:" in capsys.readouterr().out
+    loaded = load_for_flight(designed_long)
+    cfg = loaded.config
+    # Self-contained: the designed vehicle's values are in the file itself.
+    data = yaml.safe_load(designed_long.read_text())
+    assert data["vehicle"]["quad_mass"] == 1.0
+    assert data["vehicle"]["cable_length"] == 1.0
+    assert cfg.plant.cable_length == 1.0 and cfg.plant.delays.mocap_latency_s == 0.01
+    head = designed_long.read_text().split("\n\n", 1)[0]
+    assert "Margins achieved" in head and "Inputs:" in head and "Method" in head
+    # The gains the file carries are the designed ones, not the base file's.
+    assert cfg.controller.gains.k_p != 1.975
+
+
+def test_designed_linear_model_keeps_its_margins() -> None:
+    cfg = load_config("px4_mocap", LONG, vehicle_preset="px4-sih").config
+    r = design_profile(cfg)
+    d = r.design
+    assert d.meets
+    s_n, z_n = margins(d.gains, r.nominal)
+    assert s_n >= SIGMA_NOMINAL - 1e-6 and z_n >= ZETA_NOMINAL - 1e-6
+    assert math.isclose(s_n, d.sigma_nominal, rel_tol=1e-9)
+    for p in robust_set(r.nominal):
+        assert margins(d.gains, p)[0] >= SIGMA_ROBUST - 1e-6
+    # The rounded gains written to the file keep them too.
+    g = r.sections["controller"]["gains"]
+    from companion.design.linear import Gains
+
+    written = Gains(
+        g["k_p"],
+        g["k_v"],
+        g["k_q"],
+        g["k_omega"],
+        g["k_f"],
+        g["k_fgamma"],
+        r.sections["controller"]["attitude_lead"],
+    )
+    assert min(margins(written, p)[0] for p in robust_set(r.nominal)) > 0.0
+    assert d.delay_margin >= 2.0
+
+
+def test_designed_profile_hovers_where_the_deployment_limit_cycles(designed_long: Path) -> None:
+    designed = load_config(designed_long).config
+    old = load_config("px4_mocap", LONG, vehicle_preset="px4-sih").config
+    ours = fly(designed, "hover")
+    theirs = fly(old, "hover")
+    assert not ours["diverged"]
+    assert ours["rmse_steady_m"] <= 0.05
+    assert theirs["rmse_steady_m"] > 0.1  # the point design's limit cycle
+
+
+def test_zero_cable_is_rejected_with_its_key(tmp_path: Path, capsys) -> None:
+    rc = cli(
+        [
+            "design",
+            "--vehicle-preset",
+            "px4-sih",
+            "--set",
+            "vehicle.cable_length=0",
+            "--out",
+            str(tmp_path / "x.yaml"),
+            "--no-check",
+        ]
+    )
+    assert rc == 2
+    assert "vehicle.cable_length" in capsys.readouterr().err
+    assert not (tmp_path / "x.yaml").exists()
+
+
+def test_load_beyond_thrust_is_rejected_with_its_key(tmp_path: Path, capsys) -> None:
+    rc = cli(
+        [
+            "design",
+            "--vehicle-preset",
+            "px4-sih",
+            "--set",
+            "vehicle.load_mass=0.6",
+            "--out",
+            str(tmp_path / "x.yaml"),
+            "--no-check",
+        ]
+    )
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "vehicle.load_mass" in err and "limits.thrust_max" in err
+    cfg = load_config("px4_mocap", ["vehicle.load_mass=0.6"], vehicle_preset="px4-sih").config
+    with pytest.raises(DesignError, match=r"^vehicle\.load_mass"):
+        design_profile(cfg)
+
+
+def test_inner_loop_fit_recovers_a_known_response() -> None:
+    t = np.arange(1, 1001) * 1e-3
+    y = second_order_step(t, 9.0, 0.6, 0.03)
+    w, z, d, e = fit_second_order_delay(t, y)
+    assert abs(w / 9.0 - 1) < 0.02 and abs(z / 0.6 - 1) < 0.02 and abs(d - 0.03) < 2e-3
+    assert e < 1e-3
