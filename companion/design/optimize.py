@@ -46,6 +46,23 @@ SIGMA_NOMINAL = 0.3  # 1/s: the nominal point's decay at least this
 ZETA_NOMINAL = 0.15  # the nominal point's least damping
 SIGMA_ROBUST = 0.05  # 1/s: every plant of the robust set at least this
 ZETA_ROBUST = 0.03
+
+
+@dataclass(frozen=True)
+class Margins:
+    """The margins a design must meet (the defaults, or stricter ones after a failed check)."""
+
+    sigma_nominal: float = SIGMA_NOMINAL
+    zeta_nominal: float = ZETA_NOMINAL
+    sigma_robust: float = SIGMA_ROBUST
+    zeta_robust: float = ZETA_ROBUST
+
+    def scaled(self, k: float) -> Margins:
+        return Margins(
+            self.sigma_nominal, self.zeta_nominal * k, self.sigma_robust * k, self.zeta_robust * k
+        )
+
+
 OMEGA_PERF = 1.25  # rad/s: the deployments' circle (0.8 m at 1 m/s)
 NAMES = ("k_p", "k_v", "k_q", "k_omega", "k_f", "k_fgamma")
 
@@ -82,22 +99,22 @@ def _gains(x: np.ndarray, lower: dict[str, float]) -> Gains:
     return Gains(*vals, lead=lead)
 
 
-def _score(g: Gains, nominal: Plant, robust: list[Plant]) -> float:
+def _score(g: Gains, nominal: Plant, robust: list[Plant], m: Margins = Margins()) -> float:
     """Lower is better: the nominal circle error per metre at :data:`OMEGA_PERF`, plus penalties
     for a nominal decay under :data:`SIGMA_NOMINAL` or damping under :data:`ZETA_NOMINAL`, and
     for any plant of ``robust`` with a decay under :data:`SIGMA_ROBUST`."""
     s_n, z_n = margins(g, nominal)
     cost = 0.0
-    if s_n < SIGMA_NOMINAL:
-        cost += 4.0 * (SIGMA_NOMINAL - s_n)
-    if z_n < ZETA_NOMINAL:
-        cost += 4.0 * (ZETA_NOMINAL - z_n)
+    if s_n < m.sigma_nominal:
+        cost += 4.0 * (m.sigma_nominal - s_n)
+    if z_n < m.zeta_nominal:
+        cost += 4.0 * (m.zeta_nominal - z_n)
     for p in robust:
         s, z = margins(g, p)
-        if s < SIGMA_ROBUST:
-            cost += 4.0 * (SIGMA_ROBUST - s)
-        if z < ZETA_ROBUST:
-            cost += 2.0 * (ZETA_ROBUST - z)
+        if s < m.sigma_robust:
+            cost += 4.0 * (m.sigma_robust - s)
+        if z < m.zeta_robust:
+            cost += 2.0 * (m.zeta_robust - z)
     if cost > 0.0:
         return 1.0 + cost
     # Among equals prefer small gains (less noise through the differentiating loops).
@@ -129,7 +146,13 @@ def _x_of(g: Gains) -> np.ndarray:
     return np.array([math.log(v) for v in g.as_tuple()[:6]] + [g.lead])
 
 
-def design_gains(nominal: Plant, spread: float = 0.3, seed: int = 0, samples: int = 150) -> Design:
+def design_gains(
+    nominal: Plant,
+    spread: float = 0.3,
+    seed: int = 0,
+    samples: int = 150,
+    required: Margins = Margins(),
+) -> Design:
     """Optimise the gains for ``nominal`` (:func:`_score` over :func:`robust_set`): a seeded
     random search in the box of log-gains and lead, then Nelder-Mead from the best three."""
     from scipy.optimize import minimize
@@ -146,12 +169,14 @@ def design_gains(nominal: Plant, spread: float = 0.3, seed: int = 0, samples: in
         hi = np.array([math.log(UPPER[n]) for n in NAMES] + [LEAD_MAX])
         pool = [_x_of(_gains(_x_of(g0), lower)) for g0 in _starts(nominal)]
         pool += [lo + (hi - lo) * rng.random(len(lo)) for _ in range(samples)]
-        scored = sorted((_score(_gains(x, lower), nominal, robust), i) for i, x in enumerate(pool))
+        scored = sorted(
+            (_score(_gains(x, lower), nominal, robust, required), i) for i, x in enumerate(pool)
+        )
         evals += len(pool)
         best_f, best_g = math.inf, _gains(pool[scored[0][1]], lower)
         for _, i in scored[:3]:
             r = minimize(
-                lambda x: _score(_gains(x, lower), nominal, robust),
+                lambda x: _score(_gains(x, lower), nominal, robust, required),
                 pool[i],
                 method="Nelder-Mead",
                 options={"maxfev": 300, "xatol": 1e-3, "fatol": 1e-5},

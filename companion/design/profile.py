@@ -21,7 +21,7 @@ from companion.config import Config
 
 from .inner import Response, attitude_response, thrust_response
 from .linear import Gains, Plant
-from .optimize import PROOF_BOUNDS, Design, design_gains
+from .optimize import PROOF_BOUNDS, Design, Margins, design_gains
 
 THRUST_HEADROOM = 1.15  # limits.thrust_max must exceed the weight by this much
 TILT_THRUST = 1.1  # at full tilt, thrust_max must still give this much of the weight upwards
@@ -41,6 +41,7 @@ class Designed:
     attitude: Response
     thrust: Response
     nominal: Plant
+    required: Margins = field(default_factory=Margins)
     header: list[str] = field(default_factory=list)
 
 
@@ -106,13 +107,54 @@ def _r(x: float, n: int = 3) -> float:
     return float(round(x, n))
 
 
-def design_profile(cfg: Config, seed: int = 0) -> Designed:
-    """Design the gains and limits for the vehicle of ``cfg``; DesignError on bad input."""
+# After a failed nonlinear hover check, the design is redone with the damping and robust decay
+# asked for scaled by these factors, in turn; the best hover wins.
+RETRY_SCALES = (2.0, 4.0)
+HOVER_OK_M = 0.04
+
+
+def apply_sections(cfg: Config, sections: dict[str, Any]) -> Config:
+    """``cfg`` with the designed ``sections`` merged over it (in memory)."""
+    from companion.config import deep_merge, validate
+
+    return validate(deep_merge(cfg.model_dump(), sections))
+
+
+def design_profile(cfg: Config, seed: int = 0, check: bool = True) -> Designed:
+    """Design the gains and limits for the vehicle of ``cfg``; DesignError on bad input. With
+    ``check``, the design's hover is flown in the offline simulator (design/check.py); above
+    :data:`HOVER_OK_M` (or diverged) the design is redone with stricter margins
+    (:data:`RETRY_SCALES`) and the best hover kept."""
+    best: tuple[float, Designed] | None = None
+    tried: list[str] = []
+    for k in (1.0, *RETRY_SCALES) if check else (1.0,):
+        r = _design_once(cfg, seed, Margins().scaled(k))
+        if not check:
+            return r
+        from .check import fly
+
+        h = fly(apply_sections(cfg, r.sections), "hover")
+        e = math.inf if h["diverged"] else h["rmse_steady_m"]
+        tried.append(f"margins x{k:g}: hover {e:.3f} m")
+        if best is None or e < best[0]:
+            best = (e, r)
+        if e <= HOVER_OK_M:
+            break
+    assert best is not None
+    out = best[1]
+    if len(tried) > 1:
+        out.header.append(
+            "Nonlinear hover check (offline sim) per attempt, the best kept: " + "; ".join(tried)
+        )
+    return out
+
+
+def _design_once(cfg: Config, seed: int, required: Margins) -> Designed:
     check_inputs(cfg)
     v, lim = cfg.vehicle, cfg.limits
     att, thr = attitude_response(cfg), thrust_response(cfg)
     nominal = nominal_plant(cfg, att, thr)
-    d = design_gains(nominal, seed=seed)
+    d = design_gains(nominal, seed=seed, required=required)
     g: Gains = d.gains
     weight = (v.quad_mass + v.load_mass) * v.gravity
     cos_t = min(TILT_THRUST * weight / lim.thrust_max, 1.0)
@@ -168,7 +210,7 @@ def design_profile(cfg: Config, seed: int = 0) -> Designed:
     }
     if tm:
         sections["thrust_model"] = tm
-    out = Designed(sections, d, att, thr, nominal)
+    out = Designed(sections, d, att, thr, nominal, required=required)
     out.header = header_lines(cfg, out)
     return out
 
@@ -197,14 +239,21 @@ def header_lines(cfg: Config, r: Designed) -> list[str]:
         f"  delays: mocap path {n.d_meas * 1e3:.1f} ms (latency + half a frame + one "
         f"{1e3 / cfg.runtime.rate_hz:.0f} ms control period), attitude telemetry "
         f"{n.d_tel * 1e3:.1f} ms, set point {n.d_sp * 1e3:.1f} ms",
-        "Method (companion/design/): the hover linearisation of loops 1-4 with the estimator's",
-        "  filters, the attitude lead, the inner loop above and second-order Pade delays, both",
-        "  horizontal axes and the vertical one; gains chosen to maximise the worst decay rate",
-        "  over the 32 corners of +-30 % on m_Q, m_L, cable, thrust gain and inner-loop bandwidth",
-        "  at 1x and 2x every delay (64 plants), then the nominal decay rate (observers not in",
-        "  the model: they add integral action on top).",
+        "Method (companion/design/, docs/design.md): the hover linearisation of loops 1-4 with",
+        "  the estimator's filters, the attitude lead, the inner loop above and second-order Pade",
+        "  delays (horizontal and vertical axes; observers not modelled); gains minimise the",
+        "  predicted error on a 0.8 m circle at 1 m/s subject to margins: nominal decay >= "
+        f"{r.required.sigma_nominal:g} 1/s,",
+        f"  damping >= {r.required.zeta_nominal:g}; each of m_Q, m_L, cable, thrust gain, "
+        "inner-loop bandwidth at +-30 % alone",
+        f"  and the nominal point at 2x every delay: decay >= {r.required.sigma_robust:g} 1/s, "
+        f"damping >= {r.required.zeta_robust:g}.",
+        f"  Predicted circle RMSE: {0.8 * d.circle_error_per_m:.3f} m; margins "
+        + ("met" if d.meets else "NOT all met"),
         "Margins achieved (decay rate = -max Re(lambda), 1/s; damping = least zeta):",
         f"  nominal: decay {d.sigma_nominal:.3f}, damping {d.zeta_nominal:.3f}",
+        f"  worst of the robust set: decay {d.sigma_robust:.3f}",
+        "  (the full box, all 32 corners of the five errors at once, is reported, not required:)",
         f"  worst of the 32 corners, nominal delays: decay {d.sigma_corners:.3f}, damping "
         f"{d.zeta_corners:.3f}",
         f"  worst of the 32 corners, 2x delays: decay {d.sigma_corners_2x:.3f}, damping "
@@ -227,6 +276,7 @@ def header_lines(cfg: Config, r: Designed) -> list[str]:
         )
     if d.sigma_corners <= 0.0 or d.sigma_corners_2x <= 0.0:
         lines.append(
-            "WARNING: not every corner is stable in the linear model (see the margins above)"
+            "Not every corner of the full box is stable in the linear model (see above): the "
+            "loop gain b m_A0/m_A spans 0.54-1.86 there"
         )
     return lines

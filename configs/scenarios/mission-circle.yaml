@@ -4,7 +4,7 @@
 # engages (mission.blend_s): the grid of docs/design.md does.
 #   companion sim --config FILE --scenario mission-circle --set sim.engage_blend_s=3 --json
 name: mission-circle
-duration: 20.0
+duration: 15.0
 steady_after: 5.0
 reference: {kind: circle, center: [0.0, 0.0, -1.2], radius: 0.8, omega: 1.25, climb_rate: 0.0}
 initial: {p_L: null}
