@@ -14,7 +14,9 @@ than the baseline; never diverged. Steady RMSE over t >= 5 s.
         [--ratios 0.05,0.15,0.3] [--latency 0.01] [--scenarios hover,mission-circle]
 
     python tools/design_grid.py --delay-sweep [--latencies 0,0.01,0.02,0.03,0.04] ...
-        (designs each point once at its latency and flies the circle only)
+        [--design-latency 0.01]
+        (flies the circle only, each point designed for the latency it flies, or for
+        --design-latency)
 """
 
 from __future__ import annotations
@@ -53,13 +55,14 @@ def point_sets(preset: str, inner: str, cable: float, ratio: float, latency: flo
 
 def run_point(job: tuple) -> dict[str, Any]:
     """Design and fly one grid point (in a worker process)."""
-    preset, inner, cable, ratio, latency, scenarios = job
+    preset, inner, cable, ratio, latency, scenarios, design_latency = job
     from companion.commands.design import default_base, profile_data
     from companion.config import load_config
     from companion.design.check import fly
     from companion.design.profile import DesignError, design_profile
 
-    sets = point_sets(preset, inner, cable, ratio, latency)
+    d_lat = latency if design_latency is None else design_latency
+    sets = point_sets(preset, inner, cable, ratio, d_lat)
     base = default_base(preset)
     out: dict[str, Any] = {
         "preset": preset,
@@ -67,6 +70,7 @@ def run_point(job: tuple) -> dict[str, Any]:
         "cable": cable,
         "ratio": ratio,
         "latency": latency,
+        "design_latency": d_lat,
     }
     t0 = time.perf_counter()
     try:
@@ -82,6 +86,7 @@ def run_point(job: tuple) -> dict[str, Any]:
         data = profile_data(base, preset, None, sets, r.sections)
         path.write_text(yaml.safe_dump(data, sort_keys=False))
         cfg = load_config(path).config
+    cfg.plant.delays.mocap_latency_s = latency  # flown at this latency, designed for d_lat
     out["design_s"] = time.perf_counter() - t0
     out["gains"] = r.sections["controller"]["gains"]
     out["lead"] = r.sections["controller"]["attitude_lead"]
@@ -91,7 +96,14 @@ def run_point(job: tuple) -> dict[str, Any]:
     out["sigma_robust"] = float(r.design.sigma_robust)
     out["sigma_box"] = float(min(r.design.sigma_corners, r.design.sigma_corners_2x))
     for sc in scenarios:
-        out[sc] = {"proposed": fly(cfg, sc), "quad": fly(cfg, sc, controller="quad")}
+        # The design's own hover check flew this very profile (in memory, same config) at the
+        # design latency: reused when the point flies at that latency.
+        ours = (
+            r.hover_check
+            if sc == "hover" and r.hover_check is not None and latency == d_lat
+            else fly(cfg, sc)
+        )
+        out[sc] = {"proposed": ours, "quad": fly(cfg, sc, controller="quad")}
     out["wall_s"] = time.perf_counter() - t0
     out["pass"] = judge(out)
     return out
@@ -127,15 +139,18 @@ def _cell(r: dict[str, Any], sc: str) -> str:
 
 
 def markdown(rows: list[dict[str, Any]], scenarios: list[str]) -> str:
-    head = "| vehicle | inner loop | cable m | m_L/m_Q | " + " | ".join(
+    sweep = len({r["latency"] for r in rows}) > 1
+    lat = "mocap latency ms (designed for) | " if sweep else ""
+    head = f"| {lat}vehicle | inner loop | cable m | m_L/m_Q | " + " | ".join(
         f"{s} (designed / quad) m" for s in scenarios
     )
-    head += " | predicted circle m | pass |\n|" + "---|" * (6 + len(scenarios)) + "\n"
+    head += " | predicted circle m | pass |\n|" + "---|" * (6 + sweep + len(scenarios)) + "\n"
     lines = []
     for r in rows:
+        pre = f"{r['latency'] * 1e3:g} ({r['design_latency'] * 1e3:g}) | " if sweep else ""
         if "error" in r:
             lines.append(
-                f"| {r['preset']} | {r['inner']} | {r['cable']} | {r['ratio']} | "
+                f"| {pre}{r['preset']} | {r['inner']} | {r['cable']} | {r['ratio']} | "
                 + " | ".join("-" for _ in scenarios)
                 + f" | - | error: {r['error']} |"
             )
@@ -147,7 +162,7 @@ def markdown(rows: list[dict[str, Any]], scenarios: list[str]) -> str:
             else "NO (" + ", ".join(k for k, v in ok.items() if not v) + ")"
         )
         lines.append(
-            f"| {r['preset']} | {r['inner']} | {r['cable']} | {r['ratio']} | "
+            f"| {pre}{r['preset']} | {r['inner']} | {r['cable']} | {r['ratio']} | "
             + " | ".join(_cell(r, s) for s in scenarios)
             + f" | {r['predicted_circle_m']:.3f} | {verdict} |"
         )
@@ -166,6 +181,13 @@ def main() -> int:
     ap.add_argument("--scenarios", default="hover,mission-circle")
     ap.add_argument("--delay-sweep", action="store_true")
     ap.add_argument("--latencies", default="0,0.01,0.02,0.03,0.04")
+    ap.add_argument(
+        "--design-latency",
+        type=float,
+        default=None,
+        help="design every point for this mocap latency and fly it at --latency/--latencies "
+        "(default: designed for the latency it flies)",
+    )
     ap.add_argument("--json", help="write every point's numbers here")
     ap.add_argument("--md", help="write the markdown table here")
     a = ap.parse_args()
@@ -174,7 +196,7 @@ def main() -> int:
     if a.delay_sweep and a.scenarios == "hover,mission-circle":
         scen = ["mission-circle"]
     jobs = [
-        (v, i, float(c), float(r), lat, scen)
+        (v, i, float(c), float(r), lat, scen, a.design_latency)
         for lat in lats
         for v in a.vehicles.split(",")
         for i in a.inner.split(",")

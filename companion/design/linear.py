@@ -129,7 +129,7 @@ class _Builder:
         return u - 12.0 / d * self.e(i2)
 
 
-N_H = 31  # upper bound of the horizontal model's states (unused ones stay zero rows/cols)
+N_H = 33  # upper bound of the horizontal model's states (unused ones stay zero rows/cols)
 N_V = 12
 _EYE = {n: np.eye(n) for n in (N_H, N_V)}
 for _m in _EYE.values():
@@ -141,10 +141,13 @@ def horizontal_matrix(g: Gains, p: Plant) -> np.ndarray:
     return horizontal_system(g, p)[0]
 
 
-def horizontal_system(g: Gains, p: Plant) -> tuple[np.ndarray, np.ndarray]:
-    """(``A``, ``B``) of one horizontal axis: ``x' = A x + B (x_d, v_d, a_d)`` with the reference
-    position, velocity and acceleration (feed-forward) as inputs; state 0 is the load position."""
+def horizontal_system(g: Gains, p: Plant) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(``A``, ``B``, ``B_n``, ``c``) of one horizontal axis: ``x' = A x + B (x_d, v_d, a_d) +
+    B_n (n_x, n_th)`` with the reference position, velocity and acceleration (feed-forward) and
+    the measurement noise of the load position and of the cable deflection as inputs; state 0 is
+    the load position, ``c x`` the tilt set point sent (after the lead)."""
     b = _Builder(N_H)
+    nx, nth = N_H - 5, N_H - 4  # the noise's columns
     xr, vr, ar = N_H - 3, N_H - 2, N_H - 1  # the reference's columns
     x, v, th, w, phi = (b.state() for _ in range(5))
     phid = b.state() if p.z_att is not None else -1
@@ -157,10 +160,10 @@ def horizontal_system(g: Gains, p: Plant) -> tuple[np.ndarray, np.ndarray]:
     m_A, m_A0 = p.m_Q + p.m_L, p.m_Q0 + p.m_L0
     kappa = p.b * m_A0 / m_A  # the loops' force -> commanded tilt, relative to nominal
     # Estimator (alpha-beta, continuous form).
-    b.a[xh] = e(vh) + 2.0 * p.w_v * (e(x) - e(xh))
-    b.a[vh] = p.w_v**2 * (e(x) - e(xh))
-    b.a[thh] = e(wh) + 2.0 * p.w_c * (e(th) - e(thh))
-    b.a[wh] = p.w_c**2 * (e(th) - e(thh))
+    b.a[xh] = e(vh) + 2.0 * p.w_v * (e(x) + e(nx) - e(xh))
+    b.a[vh] = p.w_v**2 * (e(x) + e(nx) - e(xh))
+    b.a[thh] = e(wh) + 2.0 * p.w_c * (e(th) + e(nth) - e(thh))
+    b.a[wh] = p.w_c**2 * (e(th) + e(nth) - e(thh))
     # Loops 1-2 (reference 0): F_t,x / m_A0 = -k_v e_v + k_p^2 e_p - k_p e_v.
     ep = e(xh) - e(xr)
     ev = e(vh) - e(vr) + g.k_p * ep
@@ -202,14 +205,14 @@ def horizontal_system(g: Gains, p: Plant) -> tuple[np.ndarray, np.ndarray]:
     b.a[th] = e(w)
     b.a[w] = -(m_A * G) / (p.m_Q * p.l) * (e(phi) + e(th))
     n = b.next
-    assert n <= N_H - 3
-    return b.a[:n, :n], b.a[:n, N_H - 3 :]
+    assert n <= N_H - 5
+    return b.a[:n, :n], b.a[:n, N_H - 3 :], b.a[:n, N_H - 5 : N_H - 3], phi_sp[:n]
 
 
 def circle_error(g: Gains, p: Plant, omega: float) -> float:
     """Steady error amplitude of the load per metre of a sinusoidal reference at ``omega`` rad/s
     (both feed-forwards on): a circle of radius r at that rate is tracked to ~ r x this."""
-    a, bm = horizontal_system(g, p)
+    a, bm, _, _ = horizontal_system(g, p)
     jw = 1j * omega
     r = np.array([1.0, jw, -(omega**2)])
     xs = np.linalg.solve(jw * np.eye(a.shape[0]) - a, bm @ r)
@@ -240,6 +243,22 @@ def vertical_matrix(g: Gains, p: Plant) -> np.ndarray:
     b.a[vz] = (p.b * m_A0 / m_A) * e(f)
     n = b.next
     return b.a[:n, :n]
+
+
+def tilt_noise(g: Gains, p: Plant, sigma_m: float, h: float, n: int = 48) -> float:
+    """Rms tilt set point (rad, one axis) from white mocap noise of ``sigma_m`` (m) on each body
+    sampled every ``h`` s: the load position gets ``sigma_m``, the cable deflection
+    ``sqrt(2) sigma_m / l``; integrated up to the Nyquist frequency."""
+    a, _, bn, c = horizontal_system(g, p)
+    sig = np.array([sigma_m, math.sqrt(2.0) * sigma_m / p.l])
+    w = np.geomspace(0.1, math.pi / h, n)
+    eye = np.eye(a.shape[0])
+    mag2 = np.empty(n)
+    for i, wi in enumerate(w):
+        t = c @ np.linalg.solve(1j * wi * eye - a, bn)
+        mag2[i] = float(np.sum(np.abs(t * sig) ** 2))
+    # White noise of variance s^2 every h s: two-sided density s^2 h / (2 pi) per rad/s.
+    return math.sqrt(float(np.trapezoid(mag2, w)) * h / math.pi)
 
 
 def decay(a: np.ndarray) -> tuple[float, float]:

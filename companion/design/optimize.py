@@ -35,8 +35,11 @@ from .linear import (
     delay_margin,
     gain_margin,
     margins,
+    tilt_noise,
     worst,
 )
+
+H_CONTROL = 0.01  # s: the noise's sample period (runtime.rate_hz 100)
 
 PROOF_BOUNDS = {"k_p": 0.5, "k_v": 2.0, "k_q": 2.0, "k_omega": 1.5}
 # Upper bounds: beyond these the estimator's noise, not the loop, decides.
@@ -46,6 +49,8 @@ SIGMA_NOMINAL = 0.3  # 1/s: the nominal point's decay at least this
 ZETA_NOMINAL = 0.15  # the nominal point's least damping
 SIGMA_ROBUST = 0.05  # 1/s: every plant of the robust set at least this
 ZETA_ROBUST = 0.03
+NOISE_WEIGHT = 0.005  # per degree: 7 deg of tilt noise cost as much as 3.5 cm of circle error
+NOISE_SIGMA_M = 0.0005  # the mocap noise assumed (sim.mocap_noise_m of the deployments)
 
 
 @dataclass(frozen=True)
@@ -56,10 +61,16 @@ class Margins:
     zeta_nominal: float = ZETA_NOMINAL
     sigma_robust: float = SIGMA_ROBUST
     zeta_robust: float = ZETA_ROBUST
+    # Cost per degree of rms tilt set point from the mocap noise (linear.tilt_noise).
+    noise_weight: float = NOISE_WEIGHT
 
     def scaled(self, k: float) -> Margins:
         return Margins(
-            self.sigma_nominal, self.zeta_nominal * k, self.sigma_robust * k, self.zeta_robust * k
+            self.sigma_nominal,
+            self.zeta_nominal * k,
+            self.sigma_robust * k,
+            self.zeta_robust * k,
+            self.noise_weight * k * k,
         )
 
 
@@ -117,8 +128,10 @@ def _score(g: Gains, nominal: Plant, robust: list[Plant], m: Margins = Margins()
             cost += 2.0 * (m.zeta_robust - z)
     if cost > 0.0:
         return 1.0 + cost
-    # Among equals prefer small gains (less noise through the differentiating loops).
-    return circle_error(g, nominal, OMEGA_PERF) + 1e-4 * (g.k_omega + g.k_fgamma / 2.0 + g.lead)
+    cost = circle_error(g, nominal, OMEGA_PERF)
+    if m.noise_weight > 0.0:
+        cost += m.noise_weight * math.degrees(tilt_noise(g, nominal, NOISE_SIGMA_M, H_CONTROL))
+    return cost
 
 
 def robust_set(nominal: Plant, spread: float = 0.3) -> list[Plant]:

@@ -43,6 +43,7 @@ class Designed:
     nominal: Plant
     required: Margins = field(default_factory=Margins)
     header: list[str] = field(default_factory=list)
+    hover_check: dict[str, Any] | None = None  # design/check.fly of the kept design
 
 
 def check_inputs(cfg: Config) -> None:
@@ -134,6 +135,7 @@ def design_profile(cfg: Config, seed: int = 0, check: bool = True) -> Designed:
         from .check import fly
 
         h = fly(apply_sections(cfg, r.sections), "hover")
+        r.hover_check = h
         e = math.inf if h["diverged"] else h["rmse_steady_m"]
         tried.append(f"margins x{k:g}: hover {e:.3f} m")
         if best is None or e < best[0]:

@@ -1,0 +1,112 @@
+#!/usr/bin/env python3
+"""The Monte Carlo of issue 16 (docs/design.md): on each vehicle preset, the profile that
+``companion design`` makes for the preset's own vehicle and cable (mocap latency 10 ms), flown
+``--runs`` times on ``mission-circle`` (0.8 m at 1 m/s, engaged over 3 s) with the Monte Carlo's
+draws (+-30 % on load, cable, vehicle mass and thrust, and what else companion.sim.montecarlo
+draws), through companion.sim.montecarlo.run_montecarlo (what ``companion montecarlo`` runs).
+
+Each failure is classed: ``thrust`` when the drawn vehicle needs more than 90 % of
+``limits.thrust_max`` to hover (true weight / drawn thrust scale: no controller can hold it with
+room to manoeuvre), else ``other``.
+
+    nice -n 10 python tools/design_montecarlo.py [--runs 200] [--workers 2]
+        [--presets px4-sih,ardupilot-quad,x500-px4,x500-ardupilot] [--json OUT.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from typing import Any
+
+PRESETS = ("px4-sih", "ardupilot-quad", "x500-px4", "x500-ardupilot")
+THRUST_BOUND = 0.9
+
+
+def study(preset: str, runs: int, workers: int, scenario: str, latency: float) -> dict[str, Any]:
+    from companion.commands.design import default_base
+    from companion.config import load_config
+    from companion.design.check import ENGAGE_BLEND_S
+    from companion.design.profile import apply_sections, design_profile
+    from companion.sim.montecarlo import run_montecarlo, summarize
+    from companion.sim.scenarios import with_scenario
+
+    base = default_base(preset)
+    cfg = load_config(
+        base, [f"plant.delays.mocap_latency_s={latency}"], vehicle_preset=preset
+    ).config
+    r = design_profile(cfg)
+    designed = with_scenario(apply_sections(cfg, r.sections), scenario)
+    designed.sim.engage_blend_s = ENGAGE_BLEND_S
+    t0 = time.perf_counter()
+    res = run_montecarlo(designed, runs, workers=workers, progress=False, engine="scalar")
+    wall = time.perf_counter() - t0
+    v, lim = designed.plant, designed.limits
+    fails = []
+    for x in res:
+        if not x["failed"]:
+            continue
+        w = (v.quad_mass * x["quad_mass"] + v.load_mass * x["load_mass"]) * v.gravity
+        need = w / x["thrust_scale"] / lim.thrust_max
+        fails.append({**x, "hover_share_of_thrust_max": need, "thrust": need > THRUST_BOUND})
+    s = summarize(res)
+    return {
+        "preset": preset,
+        "gains": r.sections["controller"]["gains"],
+        "lead": r.sections["controller"]["attitude_lead"],
+        "runs": runs,
+        "summary": s,
+        "failures": fails,
+        "thrust_failures": sum(1 for f in fails if f["thrust"]),
+        "wall_s": wall,
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=200)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--presets", default=",".join(PRESETS))
+    ap.add_argument("--scenario", default="mission-circle")
+    ap.add_argument("--latency", type=float, default=0.01)
+    ap.add_argument("--json")
+    a = ap.parse_args()
+    out = []
+    print(
+        "| preset | runs | failures | of which thrust | median m | p95 m | max m |\n"
+        "|---|---|---|---|---|---|---|"
+    )
+    for p in a.presets.split(","):
+        r = study(p, a.runs, a.workers, a.scenario, a.latency)
+        out.append(r)
+        s = r["summary"]
+
+        def f(x: Any) -> str:
+            return "-" if x is None or not math.isfinite(x) else f"{x:.3f}"
+
+        print(
+            f"| {p} | {r['runs']} | {len(r['failures'])} | {r['thrust_failures']} | "
+            f"{f(s.get('median_rmse_steady_m'))} | {f(s.get('p95_rmse_steady_m'))} | {f(s.get('max_rmse_steady_m'))} |",
+            flush=True,
+        )
+        for x in r["failures"]:
+            print(
+                "  failed: "
+                + ", ".join(
+                    f"{k} {x[k]:.3f}" if isinstance(x[k], float) else f"{k} {x[k]}"
+                    for k in x
+                    if k not in ("index", "seed", "wall_time_s", "rmse_m")
+                ),
+                file=sys.stderr,
+            )
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(out, fh, indent=1, default=str)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
