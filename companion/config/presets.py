@@ -210,6 +210,10 @@ def _x500(autopilot: str) -> dict[str, Any]:
 
 PRESETS["x500-px4"] = _x500("px4")
 PRESETS["x500-ardupilot"] = _x500("ardupilot")
+# The same lab and autopilot streams as the SITL presets of each firmware (their plant.delays:
+# mocap, telemetry, set point, and the IMU noise levels they cite).
+PRESETS["x500-px4"]["plant"]["delays"] = dict(PRESETS["px4-sih"]["plant"]["delays"])
+PRESETS["x500-ardupilot"]["plant"]["delays"] = dict(PRESETS["ardupilot-quad"]["plant"]["delays"])
 
 
 def preset(name: str) -> dict[str, Any]:
