@@ -17,11 +17,13 @@ and of what lies between them and the vehicle:
   damping ``zeta``: fitted to the firmware model's step, design/inner.py) or first order of
   bandwidth ``w_a`` (identified), the thrust as first order after its delay;
 - the attitude lead of the set-point converter: ``phi_sp = phi_cmd + k (phi_cmd - phi_meas)``;
-- the observers (18), (38) (and the vertical (18)) inside their boundary layer, where they are
-  linear second order (``x_hat' = f + d_hat - K_d1/sqrt(phi) e``, ``d_hat' = -K_d2/phi e``), fed
-  the thrust along the measured axis as the controller feeds them (``project_thrust``): they
-  restore the nominal loop gain below their bandwidth, which is why a thrust or mass error of
-  30 % costs little margin.
+- optionally (``Plant.do_c1``/``do_c2`` > 0) the observers (18), (38) (and the vertical (18))
+  inside their boundary layer, where they are linear second order (``x_hat' = f + d_hat -
+  K_d1/sqrt(phi) e``, ``d_hat' = -K_d2/phi e``), fed the thrust along the measured axis as the
+  controller feeds them (``project_thrust``). The design leaves them out: so modelled (fast, 400
+  s^-2 at phi = 0.02) they predicted the 0.4 m deployment unstable while it flies, whereas the
+  model without them placed the deployments' limit-cycle onset between 0.6 and 0.8 m, where the
+  simulator has it.
 
 Plant, one axis, small angles (the signs of tools/linear_hover.py and the spec): load position
 ``x``, velocity ``v``, cable deflection ``th`` (q_x), its rate ``w``, thrust tilt ``phi`` (F_x/|F|):
