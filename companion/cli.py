@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "montecarlo": "montecarlo",
     "tune": "tune",
     "identify": "identify",
+    "design": "design",
 }
 
 
