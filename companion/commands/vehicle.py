@@ -6,6 +6,12 @@ Simulated vehicle: listens/sends MAVLink on ``sim_vehicle.mavlink``. Physics ser
 ``--firmware px4-sim``: TCP ``sim_vehicle.firmware.px4`` port + instance for simulator_mavlink):
 the rigid-body plant driven by the firmware's motors, no MAVLink of its own. Both stream QSLM mocap
 frames to ``sim_vehicle.mocap.to``; they run until SIGINT/SIGTERM and print a summary line.
+
+Truth mode (``--firmware-truth px4|ardupilot``): the firmware flies its own vehicle on its own
+physics (PX4 SIH, ArduPilot SITL ``quad``); this reads its ground truth on a MAVLink link of its
+own (``--mavlink``, default PX4's SIH display link udpin:127.0.0.1:19410, ArduPilot's
+``--serial2 udpclient:127.0.0.1:14553``), hangs the ``plant.*`` load below it and streams the
+two as QSLM mocap (companion/vehicle/firmware_truth.py).
 """
 
 from __future__ import annotations
@@ -37,6 +43,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="serve physics to a real SITL binary instead of simulating the autopilot",
     )
     p.add_argument(
+        "--firmware-truth",
+        choices=("px4", "ardupilot"),
+        default=None,
+        help="the firmware's own physics: read its ground truth, simulate the load below it",
+    )
+    p.add_argument(
+        "--truth-source",
+        choices=("auto", "hil_state", "sim_state", "ekf"),
+        default=None,
+        help="with --firmware-truth: which messages carry the vehicle's motion (auto: "
+        "PX4 HIL_STATE_QUATERNION, ArduPilot SIM_STATE; ekf: LOCAL_POSITION_NED)",
+    )
+    p.add_argument(
         "--listen",
         default=None,
         metavar="HOST:PORT",
@@ -49,6 +68,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     overrides = airframe_overrides(args) + list(args.set)
+    if args.firmware_truth is not None:
+        return _truth_main(args, overrides)
+    if args.truth_source is not None:
+        print("error: --truth-source needs --firmware-truth", file=sys.stderr)
+        return 2
     # Command-line flags are overrides too, so they are validated like the file.
     if args.mavlink:
         overrides.append(f"sim_vehicle.mavlink={args.mavlink}")
@@ -146,4 +170,63 @@ def _firmware_main(kind: str, cfg: Config) -> int:
         signal.signal(sig, lambda *_: server.stop())
     server.serve()
     print(server.summary(), flush=True)
+    return 0
+
+
+def _truth_main(args: argparse.Namespace, overrides: list[str]) -> int:
+    """The truth mode (``--firmware-truth``); blocking, until SIGINT/SIGTERM."""
+    if args.firmware is not None or args.listen or args.autopilot or args.speed is not None:
+        print(
+            "error: --firmware-truth runs on the firmware's own physics and clock: it takes "
+            "none of --firmware, --listen, --autopilot, --speed",
+            file=sys.stderr,
+        )
+        return 2
+    tk = "sim_vehicle.firmware.truth"
+    # The flags go first: an explicit --set of the same key wins.
+    flags = [f"{tk}.firmware={args.firmware_truth}"]
+    if args.mavlink:
+        flags.append(f"{tk}.mavlink={args.mavlink}")
+    if args.mocap_to:
+        flags.append(f"sim_vehicle.mocap.to={args.mocap_to}")
+    if args.instance is not None:
+        flags.append(f"{tk}.instance={args.instance}")
+    if args.truth_source:
+        flags.append(f"{tk}.source={args.truth_source}")
+    try:
+        loaded = load_config(
+            args.config,
+            flags + overrides,
+            vehicle_preset=args.vehicle_preset,
+            vehicle_file=args.vehicle,
+        )
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    from companion.vehicle.firmware_truth import FirmwareTruthVehicle
+
+    cfg = loaded.config
+    try:
+        vehicle = FirmwareTruthVehicle(cfg, out=lambda s: print(s, flush=True))
+        vehicle.open()
+    except (OSError, ValueError) as exc:
+        print(f"error: --firmware-truth {args.firmware_truth}: {exc}", file=sys.stderr)
+        return 2
+    pc, sv = cfg.plant, cfg.sim_vehicle
+    print(
+        f"truth: {args.firmware_truth} ground truth ({vehicle.decoder.truth_type}) on "
+        f"{vehicle.link.mode}:{vehicle.link.host}:{vehicle.link.port}; load {pc.load_mass:g} kg "
+        f"on {pc.cable_length:g} m below the firmware's vehicle ({pc.quad_mass:g} kg); mocap "
+        f"QSLM -> {sv.mocap.to} at {sv.mocap.rate_hz:g} Hz",
+        flush=True,
+    )
+    for w in vehicle.warnings:
+        print(f"warning: {w}", file=sys.stderr, flush=True)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: vehicle.stop())
+    try:
+        vehicle.serve()
+    finally:
+        vehicle.close()
+    print(vehicle.summary(), flush=True)
     return 0

@@ -7,6 +7,7 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from .core import Strict
+from .firmware_truth import FirmwareTruthConfig
 
 
 class MocapEmitterConfig(Strict):
@@ -87,6 +88,8 @@ class FirmwareBridgeConfig(Strict):
     # `companion run` with runtime.lockstep has acknowledged it (it joins with its first ack).
     companion_lockstep: bool = False
     companion_timeout_s: float = Field(1.0, gt=0, description="wall s per frame, then go on")
+    # The truth mode: the firmware's own physics, a load simulated from its ground truth.
+    truth: FirmwareTruthConfig = FirmwareTruthConfig()
 
 
 class SimVehicleConfig(Strict):
