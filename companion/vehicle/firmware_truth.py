@@ -382,7 +382,8 @@ class FirmwareTruthVehicle:
                 self.origin = GeoOrigin(tr.lat, tr.lon, tr.alt, self.radius)
                 self.out(
                     f"[truth] origin lat {tr.lat:.7f} lon {tr.lon:.7f} alt {tr.alt:.3f} m "
-                    "(NED about the first fix)"
+                    "(NED about the first fix; the floor is sim_vehicle.firmware.truth.floor_z "
+                    "below it: start this mode before take-off)"
                 )
             p = ned_from_geodetic(tr.lat, tr.lon, tr.alt, self.origin)
         try:
