@@ -310,6 +310,11 @@ def test_refuses_a_truth_link_off_this_host() -> None:
     ).config
     with pytest.raises(ValueError, match="udpin:HOST:PORT"):
         FirmwareTruthVehicle(cfg)
+    cfg = load_config(
+        None, ["sim_vehicle.firmware.truth.source=sim_state", "plant.quad_mass=3"]
+    ).config
+    with pytest.raises(ValueError, match="not streamed by px4"):
+        FirmwareTruthVehicle(cfg)
 
 
 def test_warns_when_the_load_is_heavier_than_five_percent() -> None:

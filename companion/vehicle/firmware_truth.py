@@ -206,6 +206,11 @@ class FirmwareTruthVehicle:
         source = tc.source
         if source == "auto":
             source = "hil_state" if tc.firmware == "px4" else "sim_state"
+        if (tc.firmware, source) in (("px4", "sim_state"), ("ardupilot", "hil_state")):
+            raise ValueError(
+                f"sim_vehicle.firmware.truth.source: {source!r} is not streamed by "
+                f"{tc.firmware} (px4: hil_state or ekf; ardupilot: sim_state or ekf)"
+            )
         self.source = source
         self.link = parse_link(tc.mavlink or default_link(tc.firmware, tc.instance))
         if self.link.host not in ("127.0.0.1", "localhost"):
