@@ -407,7 +407,9 @@ class FirmwareTruthVehicle:
             self.t_first = tr.t
         self.max_swing_deg = max(self.max_swing_deg, self.load.swing_deg())
         em = self.emitter
-        if em.due(tr.t):
+        # Half a period early still counts: the samples' own jitter must not thin the frames
+        # (at most mocap.rate_hz, each on a sample, never interpolated).
+        if em.due(tr.t + 0.5 * em.period):
             em.capture(tr.t, p, _unit_quat(tr.q), tr.v, self.load.p_L, self.load.v_L)
         em.flush(tr.t)
         return res
