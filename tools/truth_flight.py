@@ -132,12 +132,19 @@ class Ground:
     def set_param(self, name: str, value: float, px4_int: bool = False) -> None:
         import struct
 
-        if px4_int:  # PX4 takes INT32 parameters bytewise in the float field
-            v = struct.unpack("<f", struct.pack("<i", int(value)))[0]
-            self.m.mav.param_set_send(1, 1, name.encode(), v, 6)
-        else:
-            self.m.mav.param_set_send(1, 1, name.encode(), float(value), 9)
-        self.m.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0)
+        for _ in range(5):
+            if px4_int:  # PX4 takes INT32 parameters bytewise in the float field
+                v = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+                self.m.mav.param_set_send(1, 1, name.encode(), v, 6)
+            else:
+                v = float(value)
+                self.m.mav.param_set_send(1, 1, name.encode(), v, 9)
+            end = time.monotonic() + 1.0
+            while time.monotonic() < end:
+                pv = self.m.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+                if pv is not None and pv.param_id == name and pv.param_value == v:
+                    return
+        raise RuntimeError(f"parameter {name} = {value} not confirmed")
 
     def mode(self) -> str:
         return self.m.flightmode
@@ -343,6 +350,8 @@ def main() -> int:
         "late_cycles": summary.get("late_cycles"),
         "cycles": summary.get("cycles"),
         "steal_pct": round(100.0 * (cpu1[1] - cpu0[1]) / max(cpu1[0] - cpu0[0], 1.0), 2),
+        "loadavg_1min": round(os.getloadavg()[0], 2),
+        "cpus": os.cpu_count(),
         "truth": (out / "truth.log").read_text().strip().splitlines()[-1:],
     }
     if (out / "flight.csv").exists():

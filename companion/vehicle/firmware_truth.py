@@ -405,7 +405,8 @@ class FirmwareTruthVehicle:
         self.samples += 1
         if self.t_first is None:
             self.t_first = tr.t
-        self.max_swing_deg = max(self.max_swing_deg, self.load.swing_deg())
+        if self.load.taut:  # on the floor or slack the cable's angle is no swing
+            self.max_swing_deg = max(self.max_swing_deg, self.load.swing_deg())
         em = self.emitter
         # Half a period early still counts: the samples' own jitter must not thin the frames
         # (at most mocap.rate_hz, each on a sample, never interpolated).
