@@ -11,6 +11,7 @@ from companion.model.driven_load import (
     EARTH_RADIUS_ARDUPILOT,
     Advance,
     DrivenLoad,
+    FixSmoother,
     GeoOrigin,
     LoadParams,
     PivotSample,
@@ -193,3 +194,25 @@ def test_bad_parameters_are_refused() -> None:
         LoadParams(cable_length=0.0, load_mass=0.05)
     with pytest.raises(ValueError, match="load_drag"):
         LoadParams(cable_length=0.4, load_mass=0.05, load_drag=-1.0)
+
+
+def test_fix_smoother_takes_out_the_fix_quantisation_without_lag() -> None:
+    """Fixes quantised to 1.1 cm (1e-7 degree) of a vehicle moving at 0.3137 m/s, with its exact
+    velocity: the smoothed position is within a millimetre of the truth, the raw one is not."""
+    q = 0.0111
+    sm = FixSmoother(0.5)
+    raw_se = sm_se = 0.0
+    n = 0
+    for i in range(1500):
+        t = i * 0.01
+        x = 0.3137 * t + 0.002
+        fix = (round(x / q) * q, 0.0, -2.0)
+        p = sm.update(t, fix, (0.3137, 0.0, 0.0))
+        if t > 3.0:
+            raw_se += (fix[0] - x) ** 2
+            sm_se += (p[0] - x) ** 2
+            n += 1
+    assert math.sqrt(raw_se / n) > 0.003
+    assert math.sqrt(sm_se / n) < 0.001
+    assert sm.update(15.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) == p  # a repeated time: unchanged
+    assert FixSmoother(0.0).update(1.0, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0)) == (1.0, 2.0, 3.0)

@@ -66,6 +66,49 @@ def ned_from_geodetic(lat_deg: float, lon_deg: float, alt_m: float, origin: GeoO
     )
 
 
+class FixSmoother:
+    """Vehicle position from quantised fixes and the firmware's own velocity (complementary):
+    ``p <- p + (v0 + v1)/2 dt``, then ``p <- p + (1 - exp(-dt/tau)) (fix - p)``.
+
+    A fix of 1e-7 degree moves in 1.1 cm steps: as mocap, that is a step every few samples that
+    a velocity estimate differentiates into spikes no motion-capture system has. The truth
+    velocity carries the motion between fixes; the fixes only take out the integration's drift,
+    so the output is the truth with the fix's quantisation averaged over ``tau`` (about
+    ``q / sqrt(12) * sqrt(dt / (2 tau))``: 0.3 mm for 1.1 cm, 10 ms samples, tau 0.5 s).
+    ``tau`` 0 passes the fixes through.
+    """
+
+    def __init__(self, tau: float) -> None:
+        if not (math.isfinite(tau) and tau >= 0.0):
+            raise ValueError(f"FixSmoother.tau: expected >= 0, got {tau!r}")
+        self.tau = tau
+        self.p: Vec3 | None = None
+        self.v: Vec3 = (0.0, 0.0, 0.0)
+        self.t = math.nan
+
+    def reset(self) -> None:
+        self.p = None
+
+    def update(self, t: float, fix: Vec3, v: Vec3) -> Vec3:
+        """The position at ``t``; a repeated or older ``t`` returns the last one unchanged."""
+        p = self.p
+        if p is None or self.tau == 0.0 or not t > self.t:
+            if p is None or self.tau == 0.0 or t < self.t - 1.0:
+                self.p, self.v, self.t = fix, v, t
+            return self.p
+        dt = t - self.t
+        v0 = self.v
+        x = [p[i] + 0.5 * (v0[i] + v[i]) * dt for i in range(3)]
+        k = 1.0 - math.exp(-dt / self.tau)
+        self.p = (
+            x[0] + k * (fix[0] - x[0]),
+            x[1] + k * (fix[1] - x[1]),
+            x[2] + k * (fix[2] - x[2]),
+        )
+        self.v, self.t = v, t
+        return self.p
+
+
 @dataclass(frozen=True, slots=True)
 class PivotSample:
     """The vehicle at firmware time ``t`` (s): position and velocity, NED."""

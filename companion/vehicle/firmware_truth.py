@@ -18,7 +18,8 @@ which it asks with ``MAV_CMD_SET_MESSAGE_INTERVAL`` (re-asked while a stream is 
 - ``source: ekf`` (either firmware): ``LOCAL_POSITION_NED`` (``time_boot_ms``, position and
   velocity of the estimator) with the newest ``ATTITUDE_QUATERNION``.
 
-Geodetic fixes become NED about the first fix on the firmware's own sphere. Everything is stepped
+Geodetic fixes become NED about the first fix on the firmware's own sphere, smoothed with the
+truth velocity (their 1e-7 degree steps are 1.1 cm: ``fix_smoothing_s``). Everything is stepped
 on the firmware's time, never the host's: a stalled host delivers a backlog of samples that are
 integrated exactly as if they had arrived on time. The mocap frames carry the firmware time
 (QSLM ``t_us``) and go out as each sample is taken, with ``sim_vehicle.mocap``'s imperfections.
@@ -43,6 +44,7 @@ from companion.model.driven_load import (
     EARTH_RADIUS_PX4,
     Advance,
     DrivenLoad,
+    FixSmoother,
     GeoOrigin,
     LoadParams,
     PivotSample,
@@ -230,6 +232,7 @@ class FirmwareTruthVehicle:
             restart_s=tc.restart_s,
         )
         self.load = DrivenLoad(self.params)
+        self.smoother = FixSmoother(tc.fix_smoothing_s)
         self.decoder = TruthDecoder(source)
         self.emitter = MocapEmitter(sv.mocap, seed=sv.seed)
         self.origin: GeoOrigin | None = None
@@ -390,7 +393,9 @@ class FirmwareTruthVehicle:
                     "(NED about the first fix; the floor is sim_vehicle.firmware.truth.floor_z "
                     "below it: start this mode before take-off)"
                 )
-            p = ned_from_geodetic(tr.lat, tr.lon, tr.alt, self.origin)
+            p = self.smoother.update(
+                tr.t, ned_from_geodetic(tr.lat, tr.lon, tr.alt, self.origin), tr.v
+            )
         try:
             res = self.load.advance(PivotSample(tr.t, p, tr.v))
         except ValueError:
@@ -400,6 +405,7 @@ class FirmwareTruthVehicle:
         if res is Advance.RESTART:
             self.out(f"[truth] firmware time went back to {tr.t:.3f} s: restarted, load re-hung")
             self.emitter.restart()
+            self.smoother.reset()
         elif res is Advance.JUMP:
             self.out(f"[truth] no sample for > {self.params.max_gap_s:g} s: load re-hung at rest")
         self.samples += 1
