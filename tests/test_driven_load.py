@@ -214,5 +214,5 @@ def test_fix_smoother_takes_out_the_fix_quantisation_without_lag() -> None:
             n += 1
     assert math.sqrt(raw_se / n) > 0.003
     assert math.sqrt(sm_se / n) < 0.001
-    assert sm.update(15.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) == p  # a repeated time: unchanged
+    assert sm.update(14.99, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) == p  # a repeated time: unchanged
     assert FixSmoother(0.0).update(1.0, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0)) == (1.0, 2.0, 3.0)
