@@ -228,7 +228,8 @@ def test_candidates_in_one_batch_score_as_each_alone() -> None:
         assert m["objective"] == one["objective"]
         sc, nom = m["scenarios"]["circle-noise"], m["nominal"]["circle"]
         assert sc["objective"] == pytest.approx(
-            sc["p95_rmse_steady_m"] / 0.1 + sc["failures"], rel=1e-12
+            min(sc["p95_rmse_steady_m"], 0.2) / 0.1 + T.failure_cost(0.2, 0.1) * sc["failures"],
+            rel=1e-12,
         )
         assert nom["objective"] == pytest.approx(nom["rmse_steady_m"] / 0.03 + nom["failed"])
         assert m["objective"] == max(sc["objective"], nom["objective"])
@@ -287,7 +288,8 @@ def test_tune_a_deployment_profile_on_its_vehicle_preset(tmp_path, capsys) -> No
     argv = ["tune", "--config", "px4_mocap", "--vehicle-preset", "px4-sih", "--scenario",
             "circle-noise", "--trials", "2", "--batch", "2", "--runs", "1", "--params", "k_p",
             "--storage", f"sqlite:///{tmp_path / 't.db'}", "--study", "p", "--out", str(out),
-            "--no-progress", "--json", "--set", "scenario.duration=1.5"]  # fmt: skip
+            "--no-progress", "--json", "--set", "scenario.duration=1.5",
+            "--set", "scenario.steady_after=0.5"]  # fmt: skip
     assert cli(argv) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["trials"] == 2
