@@ -113,7 +113,8 @@ class Ground:
     """A minimal ground station on the firmware's GCS link."""
 
     def __init__(self, url: str) -> None:
-        self.m = mavutil.mavlink_connection(url, source_system=254, source_component=190)
+        # ArduPilot takes RC overrides only from SYSID_MYGCS (255).
+        self.m = mavutil.mavlink_connection(url, source_system=255, source_component=190)
 
     def wait_heartbeat(self, timeout: float) -> None:
         if self.m.wait_heartbeat(timeout=timeout) is None:
