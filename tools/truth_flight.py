@@ -210,7 +210,8 @@ def takeoff_px4(g: Ground, alt: float, timeout: float = 90.0) -> None:
         time.sleep(2.0)
     if g.cmd(22, math.nan, 0, 0, math.nan, math.nan, math.nan, math.nan) != 0:
         raise RuntimeError("takeoff refused")
-    while (a := g.altitude()) is None or a < alt - 0.15:
+    # PX4's take-off ended up to 0.5 m short of MIS_TAKEOFF_ALT in its local estimate (seen twice).
+    while (a := g.altitude()) is None or a < alt - 0.6:
         if time.monotonic() > end:
             raise RuntimeError(f"take-off did not reach {alt} m ({a})")
     time.sleep(3.0)
