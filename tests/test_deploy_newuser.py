@@ -272,7 +272,9 @@ def test_readme_command_table_matches_each_help():
                 (optional_shown if depth else plain_shown).add(flag)
             depth -= w.count("]")
         required = {o for o, a in flags.items() if a.required and o.startswith("--")}
-        # Shown bare = required (`vehicle --firmware` names the physics-server mode of its row).
-        assert plain_shown - {"--firmware"} <= required, (usage, plain_shown - required)
+        # Shown bare = required (`vehicle --firmware` / `--firmware-truth` name the mode of their
+        # row).
+        modes = {"--firmware", "--firmware-truth"}
+        assert plain_shown - modes <= required, (usage, plain_shown - required)
         assert required <= plain_shown, (usage, required - plain_shown)
         assert not optional_shown & required, usage

@@ -17,7 +17,7 @@ def add_airframe_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--inner-loop",
-        choices=("px4", "ardupilot", "paper"),
+        choices=("px4", "ardupilot", "paper", "identified"),
         default=None,
         help="autopilot inner loop in front of the rigid body (plant.inner_loop; default: the "
         "autopilot personality)",
