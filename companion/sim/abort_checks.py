@@ -92,8 +92,10 @@ class AbortMonitor:
 
     def _start(self, t: float, state: SlungState) -> Supervisor:
         """The supervisor of the run: the config's, less the checks the start state fails (the
-        runtime would wait there, not engage)."""
+        runtime would wait there, not engage). The engagement is the simulated one: its blend
+        (the growth check's grace) is ``sim.engage_blend_s``, not the mission's."""
         data = self.cfg.model_dump()
+        data["mission"]["blend_s"] = self.cfg.sim.engage_blend_s
         for _ in range(len(_START_CHECKS) + 1):
             sup = Supervisor(Config.model_validate(data))
             health = sup.assess(t, _estimate(t, 0, state), True, False, None)
