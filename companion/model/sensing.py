@@ -37,6 +37,7 @@ from typing import Any, Generic, TypeVar
 import numpy as np
 
 from companion.config.core import LoopDelays
+from companion.geometry import quat_mul
 from companion.types import Quat, Vec3
 
 T = TypeVar("T")
@@ -169,17 +170,6 @@ def _small_rotation(x: float, y: float, z: float) -> Quat:
     return (n, 0.5 * n * x, 0.5 * n * y, 0.5 * n * z)
 
 
-def _qmul(a: Quat, b: Quat) -> Quat:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
-
-
 class AttitudeError:
     """Gauss-Markov small-rotation error of an attitude estimate (rms ``rms_deg`` per axis)."""
 
@@ -214,7 +204,7 @@ class AttitudeError:
         if self.sigma <= 0.0:
             return q
         x = self.x
-        return _qmul(q, _small_rotation(x[0], x[1], x[2]))
+        return quat_mul(q, _small_rotation(x[0], x[1], x[2]))
 
 
 class GyroNoise:
