@@ -139,3 +139,41 @@ def test_inner_loop_fit_recovers_a_known_response() -> None:
     w, z, d, e = fit_second_order_delay(t, y)
     assert abs(w / 9.0 - 1) < 0.02 and abs(z / 0.6 - 1) < 0.02 and abs(d - 0.03) < 2e-3
     assert e < 1e-3
+
+
+def test_designed_profile_carries_the_thrust_gain_observer_per_autopilot() -> None:
+    from companion.design.profile import thrust_gain_section
+
+    px4 = load_config("px4_mocap", [], vehicle_preset="px4-sih").config
+    ap = load_config("ardupilot_mocap", [], vehicle_preset="ardupilot-quad").config
+    assert thrust_gain_section(px4)["observer_feedback"] == "no-boost"
+    assert thrust_gain_section(ap)["observer_feedback"] == "full"
+    # An identified inner loop: the firmware is the MAVLink link's.
+    ident = px4.model_copy(deep=True)
+    ident.plant.inner_loop = "identified"  # type: ignore[assignment]
+    ident.mavlink.autopilot = "ardupilot"  # type: ignore[assignment]
+    assert thrust_gain_section(ident)["observer_feedback"] == "full"
+
+
+@pytest.mark.parametrize("ts", [0.7, 1.3])
+def test_designed_profile_hovers_through_a_thirty_percent_thrust_error(ts: float) -> None:
+    # ardupilot-quad at its preset point: without the observer a 30 % thrust error costs the
+    # designed gains 0.17 m (x0.7) and a 1.6 m limit cycle (x1.3); with it 0.012 / 0.011 m.
+    cfg = load_config("ardupilot_mocap", [], vehicle_preset="ardupilot-quad").config
+    r = design_profile(cfg, check=False)
+    tg = r.sections["controller"]["thrust_gain"]
+    assert tg == {
+        "enabled": True,
+        "method": "observer",
+        "scale_loop4": True,
+        "observer_feedback": "full",
+    }
+    on = apply_sections(cfg, r.sections)
+    assert on.controller.thrust_gain.enabled and on.controller.thrust_gain.method == "observer"
+    off = on.model_copy(deep=True)
+    off.controller.thrust_gain.enabled = False
+    sets = [f"plant.thrust_scale={ts}"]
+    with_it, without = fly(on, "hover", sets=sets), fly(off, "hover", sets=sets)
+    assert not with_it["diverged"]
+    assert with_it["rmse_steady_m"] <= 0.03
+    assert without["rmse_steady_m"] > 0.1

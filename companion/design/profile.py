@@ -104,6 +104,25 @@ def nominal_plant(cfg: Config, att: Response, thr: Response) -> Plant:
     )
 
 
+def autopilot_of(cfg: Config) -> str:
+    """The firmware behind the inner loop: ``plant.inner_loop`` when it names one, else the
+    MAVLink link's ``mavlink.autopilot`` (an identified loop)."""
+    il = cfg.plant.inner_loop
+    return il if il in ("px4", "ardupilot") else cfg.mavlink.autopilot
+
+
+def thrust_gain_section(cfg: Config) -> dict[str, Any]:
+    """``controller.thrust_gain`` of a designed profile: the observer estimate, loop 4 scaled by
+    it; on ArduPilot applied to the feedback too (``full``), on PX4 only where it does not speed
+    the outer loops past the attitude loop (``no-boost``: weaker rotors also slow PX4's loop)."""
+    return {
+        "enabled": True,
+        "method": "observer",
+        "scale_loop4": True,
+        "observer_feedback": "full" if autopilot_of(cfg) == "ardupilot" else "no-boost",
+    }
+
+
 def _r(x: float, n: int = 3) -> float:
     return float(round(x, n))
 
@@ -197,6 +216,9 @@ def _design_once(cfg: Config, seed: int, required: Margins) -> Designed:
             "project_thrust": True,
             "attitude_lead": _r(g.lead),
             "cable_length_filter_hz": 1.0,
+            # The thrust-gain observer (docs/thrust_and_engage.md): a +-30 % thrust or mass error
+            # would otherwise change the designed loop gain b m_A0/m_A the margins are for.
+            "thrust_gain": thrust_gain_section(cfg),
             "anti_windup": {"max_approach_speed": 1.0, "saturate_targets": True},
         },
         "limits": {
