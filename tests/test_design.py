@@ -177,3 +177,69 @@ def test_designed_profile_hovers_through_a_thirty_percent_thrust_error(ts: float
     assert not with_it["diverged"]
     assert with_it["rmse_steady_m"] <= 0.03
     assert without["rmse_steady_m"] > 0.1
+
+
+def test_reference_jerk_feedforward_cuts_the_circle_lag_behind_px4() -> None:
+    # x500-px4 at its preset point behind PX4's attitude loop: the same designed gains without
+    # the jerk through the command filter (28) lag the circle by 1/K_f (0.14 m before it).
+    from dataclasses import replace
+
+    from companion.design.linear import circle_error, horizontal_matrix
+    from companion.sim.batched import unsupported
+
+    cfg = load_config("px4_mocap", [], vehicle_preset="x500-px4").config
+    r = design_profile(cfg, check=False)
+    assert r.sections["controller"]["reference_jerk_ff"] is True
+    g, p = r.design.gains, r.nominal
+    assert p.jerk_ff
+    lin_on, lin_off = circle_error(g, p, 1.25), circle_error(g, replace(p, jerk_ff=False), 1.25)
+    assert lin_on < 0.6 * lin_off
+    # A feed-forward: the loop's dynamics (hence every margin) are unchanged.
+    assert np.array_equal(horizontal_matrix(g, p), horizontal_matrix(g, replace(p, jerk_ff=False)))
+    on = apply_sections(cfg, r.sections)
+    off = on.model_copy(deep=True)
+    off.controller.reference_jerk_ff = False
+    a, b = fly(on, "mission-circle"), fly(off, "mission-circle")
+    q = fly(on, "mission-circle", controller="quad")
+    assert not a["diverged"]
+    assert a["rmse_steady_m"] <= 0.10 < b["rmse_steady_m"]
+    assert a["rmse_steady_m"] < q["rmse_steady_m"]
+    assert "controller.reference_jerk_ff" in " ".join(unsupported(on))
+
+
+def test_reference_jerk_feedforward_is_bounded_on_an_acceleration_step() -> None:
+    from companion.control.proposed import JERK_FF_MAX, CompositeBackstepping
+    from companion.types import RefPoint
+
+    cfg = load_config(
+        "px4_mocap", ["controller.reference_jerk_ff=true"], vehicle_preset="px4-sih"
+    ).config
+    st = _hover_state(cfg)
+    ctl = CompositeBackstepping(cfg)
+    z = (0.0, 0.0, 0.0)
+    ctl.reset(st, RefPoint(st.p_L, z, z, 0.0))
+    ctl.step(st, RefPoint(st.p_L, z, z, 0.0), 0.01)
+    q0 = ctl.q_d
+    # A 50 m/s^2 step in one sample: the jerk fed forward is clamped to JERK_FF_MAX.
+    cmd = ctl.step(st, RefPoint(st.p_L, z, (50.0, 0.0, 0.0), 0.0), 0.01)
+    assert all(math.isfinite(x) for x in cmd.F)
+    turn = math.acos(max(-1.0, min(1.0, sum(a * b for a, b in zip(q0, ctl.q_d)))))
+    m_A0 = cfg.vehicle.quad_mass + cfg.vehicle.load_mass
+    assert turn <= 0.01 * (JERK_FF_MAX * m_A0 / (m_A0 * 9.0) + cfg.controller.gains.k_f) + 1e-6
+    assert turn > 0.0
+
+
+def _hover_state(cfg):  # noqa: ANN001, ANN202
+    from companion.types import SlungState
+
+    z = (0.0, 0.0, 0.0)
+    l = cfg.vehicle.cable_length
+    return SlungState(
+        t=0.0,
+        p_L=(0.0, 0.0, -1.0),
+        v_L=z,
+        q=(0.0, 0.0, 1.0),
+        omega=z,
+        p_Q=(0.0, 0.0, -1.0 - l),
+        v_Q=z,
+    )

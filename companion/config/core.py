@@ -207,6 +207,11 @@ class ControllerConfig(Strict):
     # Body-rate feed-forward in SET_ATTITUDE_TARGET: the attitude set point's own rate (finite
     # difference, low-passed at this frequency, Hz); 0 = rates ignored (type_mask).
     rate_ff_hz: float = Field(0.0, ge=0)
+    # Feed-forward of the reference's jerk through the command filter (28): omega_d gets
+    # q_t x q_t_dot of the reference part of F_t (m_A0 j_d, j_d the finite difference of the
+    # reference acceleration), so the filtered cable direction does not lag a moving reference
+    # by 1/K_f. The reference is analytic (no measurement noise enters); |j_d| is clamped.
+    reference_jerk_ff: bool = False
     prefilter: PrefilterConfig = PrefilterConfig()
     thrust_gain: ThrustGainConfig = ThrustGainConfig()
 

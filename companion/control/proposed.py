@@ -13,6 +13,10 @@ Loop 4 (36)-(41): ``omega_e = omega - omega_Ld``,
 ``F = P_q(F) + Pi_q(F)``.
 Observers (25), (38) on ``v_L`` and ``omega`` with the force actually applied, ``F_o``.
 
+Option ``controller.reference_jerk_ff`` (not the paper's): ``omega_d += q_t x q_t_dot`` of the
+reference part of ``F_t`` (``m_A0 j_d``), so the filter (28) passes a moving reference's cable
+direction without its ``1/K_f`` lag.
+
 ``no-do`` is the same with ``dist_F_hat = dist_M_hat = 0``. The arithmetic is written on floats
 (about 10x faster than numpy on 3-vectors; see tools/bench.py).
 """
@@ -48,6 +52,11 @@ def _rotate(v: Vec3, w: Vec3, h: float) -> Vec3:
     )
 
 
+# m/s^3: the reference jerk fed forward is clamped here (a mission's step in acceleration is
+# one sample of Delta a / dt; 0.8 m circle at 1 m/s: 1.6 m/s^3).
+JERK_FF_MAX = 20.0
+
+
 class CompositeBackstepping:
     """Controller 'proposed' (observers on) or 'no-do' (observers off); see module docstring."""
 
@@ -61,6 +70,7 @@ class CompositeBackstepping:
         self.F_tf: Vec3 = self.F_prev
         self.hold = False
         self.ff_f: Vec3 = (0.0, 0.0, 0.0)
+        self.a_prev: Vec3 | None = None  # the reference acceleration of the previous sample
         # do_F estimates an acceleration (dist_F / m_A0): its clamp is max_force / m_A0.
         self.do_F = FiniteTimeObserver(
             cfg.controller.observer, cfg.controller.observer.max_force / self.m_A0
@@ -128,6 +138,7 @@ class CompositeBackstepping:
         self.freeze = aw.freeze_observers
         self.a_ff = 2.0 * math.pi * c.feedforward_filter_hz
         self.scale4 = c.thrust_gain.scale_loop4
+        self.jff = c.reference_jerk_ff
         if hasattr(self, "do_F"):
             for do, clamp in (
                 (self.do_F, c.observer.max_force / self.m_A0),
@@ -219,6 +230,7 @@ class CompositeBackstepping:
         _, _, F_t, q_t = self._targets(state.p_L, state.v_L, ref)
         self.F_tf = F_t
         self.ff_f = (0.0, 0.0, 0.0)
+        self.a_prev = None
         self.hold = False
         if self.zero_init:
             self.q_d, self.omega_Ld = (0.0, 0.0, 1.0), (0.0, 0.0, 0.0)
@@ -289,6 +301,22 @@ class CompositeBackstepping:
         wdx = kf * (qd[1] * q_t[2] - qd[2] * q_t[1])
         wdy = kf * (qd[2] * q_t[0] - qd[0] * q_t[2])
         wdz = kf * (qd[0] * q_t[1] - qd[1] * q_t[0])
+        if self.jff:
+            a_r, a_p = ref.a, self.a_prev
+            self.a_prev = a_r
+            if a_p is not None and dt > 0.0:
+                # q_t = -F_t/|F_t|: its reference part moves at -P(m j_d)/|F_t|, and
+                # q_t x q_t_dot = -(q_t x m j_d)/|F_t| is the rate that carries q_d along.
+                jx, jy, jz = (a_r[0] - a_p[0]) / dt, (a_r[1] - a_p[1]) / dt, (a_r[2] - a_p[2]) / dt
+                jn = math.sqrt(jx * jx + jy * jy + jz * jz)
+                if jn > JERK_FF_MAX:
+                    jx, jy, jz = jx * JERK_FF_MAX / jn, jy * JERK_FF_MAX / jn, jz * JERK_FF_MAX / jn
+                m = self.m_A0 / b  # F_t's mass on the reference acceleration (_targets)
+                nF = math.sqrt(F_t[0] * F_t[0] + F_t[1] * F_t[1] + F_t[2] * F_t[2])
+                k = -m / nF
+                wdx += k * (q_t[1] * jz - q_t[2] * jy)
+                wdy += k * (q_t[2] * jx - q_t[0] * jz)
+                wdz += k * (q_t[0] * jy - q_t[1] * jx)
 
         # Parallel part (31).
         w2 = wx * wx + wy * wy + wz * wz

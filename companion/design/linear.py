@@ -90,6 +90,7 @@ class Plant:
     w_c: float  # estimator.cable_rate_cutoff_hz, rad/s
     do_c1: float = 0.0  # the observers inside their boundary layer: K_d1 / sqrt(phi), 1/s
     do_c2: float = 0.0  # K_d2 / phi, 1/s^2 (0: no observers)
+    jerk_ff: bool = False  # controller.reference_jerk_ff: the reference jerk through (28)
 
     def scaled_delays(self, k: float) -> Plant:
         """The same point with every delay times ``k``."""
@@ -131,7 +132,7 @@ class _Builder:
         return u - 12.0 / d * self.e(i2)
 
 
-N_H = 33  # upper bound of the horizontal model's states (unused ones stay zero rows/cols)
+N_H = 34  # upper bound of the horizontal model's states (unused ones stay zero rows/cols)
 N_V = 12
 _EYE = {n: np.eye(n) for n in (N_H, N_V)}
 for _m in _EYE.values():
@@ -144,13 +145,15 @@ def horizontal_matrix(g: Gains, p: Plant) -> np.ndarray:
 
 
 def horizontal_system(g: Gains, p: Plant) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(``A``, ``B``, ``B_n``, ``c``) of one horizontal axis: ``x' = A x + B (x_d, v_d, a_d) +
+    """(``A``, ``B``, ``B_n``, ``c``) of one horizontal axis: ``x' = A x + B (x_d, v_d, a_d, j_d) +
     B_n (n_x, n_th)`` with the reference position, velocity and acceleration (feed-forward) and
-    the measurement noise of the load position and of the cable deflection as inputs; state 0 is
+    the measurement noise of the load position and of the cable deflection as inputs (the jerk
+    ``j_d`` enters only with ``p.jerk_ff``); state 0 is
     the load position, ``c x`` the tilt set point sent (after the lead)."""
     b = _Builder(N_H)
     nx, nth = N_H - 5, N_H - 4  # the noise's columns
     xr, vr, ar = N_H - 3, N_H - 2, N_H - 1  # the reference's columns
+    jr = N_H - 6
     x, v, th, w, phi = (b.state() for _ in range(5))
     phid = b.state() if p.z_att is not None else -1
     xh, vh, thh, wh, thd, wld = (b.state() for _ in range(6))
@@ -172,6 +175,8 @@ def horizontal_system(g: Gains, p: Plant) -> tuple[np.ndarray, np.ndarray, np.nd
     ftx = -g.k_v * ev + g.k_p**2 * ep - g.k_p * ev + e(ar) - (e(dF) if obs else zero)  # (22)-(24)
     th_t = -kappa * ftx / G  # q_t = -F_t/|F_t| (27)
     wd = g.k_f * (th_t - e(thd))  # (28)
+    if p.jerk_ff:  # + the reference part of th_t's rate: th_t = -kappa a_d / G + ...
+        wd = wd - kappa * e(jr) / G
     w_lt = wd - g.k_q * (e(thh) - e(thd))  # (32)-(33)
     wld_dot = -g.k_fgamma * (e(wld) - w_lt)  # (34)
     b.a[thd] = wd
@@ -207,16 +212,18 @@ def horizontal_system(g: Gains, p: Plant) -> tuple[np.ndarray, np.ndarray, np.nd
     b.a[th] = e(w)
     b.a[w] = -(m_A * G) / (p.m_Q * p.l) * (e(phi) + e(th))
     n = b.next
-    assert n <= N_H - 5
-    return b.a[:n, :n], b.a[:n, N_H - 3 :], b.a[:n, N_H - 5 : N_H - 3], phi_sp[:n]
+    assert n <= N_H - 6
+    bref = np.hstack([b.a[:n, N_H - 3 :], b.a[:n, jr : jr + 1]])
+    return b.a[:n, :n], bref, b.a[:n, N_H - 5 : N_H - 3], phi_sp[:n]
 
 
 def circle_error(g: Gains, p: Plant, omega: float) -> float:
     """Steady error amplitude of the load per metre of a sinusoidal reference at ``omega`` rad/s
-    (both feed-forwards on): a circle of radius r at that rate is tracked to ~ r x this."""
+    (both feed-forwards on, and the jerk's with ``p.jerk_ff``): a circle of radius r at that rate
+    is tracked to ~ r x this."""
     a, bm, _, _ = horizontal_system(g, p)
     jw = 1j * omega
-    r = np.array([1.0, jw, -(omega**2)])
+    r = np.array([1.0, jw, -(omega**2), -1j * omega**3])
     xs = np.linalg.solve(jw * np.eye(a.shape[0]) - a, bm @ r)
     return float(abs(xs[0] - 1.0))
 

@@ -101,6 +101,7 @@ def nominal_plant(cfg: Config, att: Response, thr: Response) -> Plant:
         d_sp=dl.setpoint_delay_s,
         w_v=2.0 * math.pi * cfg.estimator.velocity_cutoff_hz,
         w_c=2.0 * math.pi * cfg.estimator.cable_rate_cutoff_hz,
+        jerk_ff=True,  # the profile turns controller.reference_jerk_ff on
     )
 
 
@@ -215,6 +216,9 @@ def _design_once(cfg: Config, seed: int, required: Margins) -> Designed:
             "init": "input",
             "project_thrust": True,
             "attitude_lead": _r(g.lead),
+            # The circle's cable direction without the command filter's 1/K_f lag: 0.22 -> 0.16 m
+            # on px4-sih's mission-circle with the same gains (docs/design.md).
+            "reference_jerk_ff": True,
             "cable_length_filter_hz": 1.0,
             # The thrust-gain observer (docs/thrust_and_engage.md): a +-30 % thrust or mass error
             # would otherwise change the designed loop gain b m_A0/m_A the margins are for.

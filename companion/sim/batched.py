@@ -91,6 +91,8 @@ def unsupported(cfg: Config) -> list[str]:
         why.append("controller.thrust_gain.method rls (only 'calibrate')")
     if c.type != "quad" and tg.enabled and tg.method == "observer":
         why.append("controller.thrust_gain.method observer (only 'calibrate')")
+    if c.type != "quad" and c.reference_jerk_ff:
+        why.append("controller.reference_jerk_ff (not in the batched controller)")
     from companion.model.sensing import delays_active, noise_active
 
     d = cfg.plant.delays

@@ -52,6 +52,8 @@ def unsupported_rigid(cfg: Config) -> list[str]:
         why.append("controller.thrust_gain.method rls (only 'calibrate')")
     if c.type != "quad" and tg.enabled and tg.method == "observer":
         why.append("controller.thrust_gain.method observer (only 'calibrate')")
+    if c.type != "quad" and c.reference_jerk_ff:
+        why.append("controller.reference_jerk_ff (not in the batched controller)")
     if delays_active(pc.delays) or noise_active(pc.delays):
         why.append("plant.delays (no delay lines or IMU noise on this engine yet)")
     if pc.thrust_sag.fraction > 0.0:
