@@ -101,7 +101,27 @@ def nominal_plant(cfg: Config, att: Response, thr: Response) -> Plant:
         d_sp=dl.setpoint_delay_s,
         w_v=2.0 * math.pi * cfg.estimator.velocity_cutoff_hz,
         w_c=2.0 * math.pi * cfg.estimator.cable_rate_cutoff_hz,
+        jerk_ff=True,  # the profile turns controller.reference_jerk_ff on
     )
+
+
+def autopilot_of(cfg: Config) -> str:
+    """The firmware behind the inner loop: ``plant.inner_loop`` when it names one, else the
+    MAVLink link's ``mavlink.autopilot`` (an identified loop)."""
+    il = cfg.plant.inner_loop
+    return il if il in ("px4", "ardupilot") else cfg.mavlink.autopilot
+
+
+def thrust_gain_section(cfg: Config) -> dict[str, Any]:
+    """``controller.thrust_gain`` of a designed profile: the observer estimate, loop 4 scaled by
+    it; on ArduPilot applied to the feedback too (``full``), on PX4 only where it does not speed
+    the outer loops past the attitude loop (``no-boost``: weaker rotors also slow PX4's loop)."""
+    return {
+        "enabled": True,
+        "method": "observer",
+        "scale_loop4": True,
+        "observer_feedback": "full" if autopilot_of(cfg) == "ardupilot" else "no-boost",
+    }
 
 
 def _r(x: float, n: int = 3) -> float:
@@ -196,7 +216,13 @@ def _design_once(cfg: Config, seed: int, required: Margins) -> Designed:
             "init": "input",
             "project_thrust": True,
             "attitude_lead": _r(g.lead),
+            # The circle's cable direction without the command filter's 1/K_f lag: 0.22 -> 0.16 m
+            # on px4-sih's mission-circle with the same gains (docs/design.md).
+            "reference_jerk_ff": True,
             "cable_length_filter_hz": 1.0,
+            # The thrust-gain observer (docs/thrust_and_engage.md): a +-30 % thrust or mass error
+            # would otherwise change the designed loop gain b m_A0/m_A the margins are for.
+            "thrust_gain": thrust_gain_section(cfg),
             "anti_windup": {"max_approach_speed": 1.0, "saturate_targets": True},
         },
         "limits": {
@@ -244,8 +270,8 @@ def header_lines(cfg: Config, r: Designed) -> list[str]:
         "Method (companion/design/, docs/design.md): the hover linearisation of loops 1-4 with",
         "  the estimator's filters, the attitude lead, the inner loop above and second-order Pade",
         "  delays (horizontal and vertical axes; observers not modelled); gains minimise the",
-        "  predicted error on a 0.8 m circle at 1 m/s subject to margins: nominal decay >= "
-        f"{r.required.sigma_nominal:g} 1/s,",
+        "  predicted error on a 0.8 m circle at 1 m/s (reference jerk fed forward) subject to",
+        f"  margins: nominal decay >= {r.required.sigma_nominal:g} 1/s,",
         f"  damping >= {r.required.zeta_nominal:g}; each of m_Q, m_L, cable, thrust gain, "
         "inner-loop bandwidth at +-30 % alone",
         f"  and the nominal point at 2x every delay: decay >= {r.required.sigma_robust:g} 1/s, "
