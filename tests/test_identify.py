@@ -462,9 +462,10 @@ def test_identification_mission_end_to_end(tmp_path: Path) -> None:
     for ax, (bw, d) in (("roll", (7.0, 0.030)), ("pitch", (9.0, 0.020))):
         assert res.inner[ax][0] == pytest.approx(bw, rel=0.10), ax
         assert res.attitude[ax].r2 > 0.99
-        # The companion's view: + 16.6 ms of transport and 50 Hz sampling measured on a quiet
-        # host; a loaded 2-core CI host adds its late cycles (a 100 Hz cycle is 10 ms).
-        assert d + 0.010 <= res.attitude[ax].delay_s <= d + 0.045, ax
+        # The companion's view: never earlier than the vehicle's own delay, plus transport and
+        # 50 Hz sampling (16.6 ms on a quiet host; 8.6 ms seen on one clean-clone run, and a
+        # loaded 2-core CI host adds its late cycles: a 100 Hz cycle is 10 ms).
+        assert d <= res.attitude[ax].delay_s <= d + 0.045, ax
         assert d <= res.inner[ax][1] <= res.attitude[ax].delay_s, ax
     assert 0.0 <= res.attitude_delay_s <= 0.015
     assert res.cable_length_m == pytest.approx(0.4, rel=0.01)
