@@ -30,7 +30,7 @@ from companion.types import ControlCommand
 
 from . import rigid_kernel as rk
 from .abort_checks import Screen
-from .batched import TUNABLE, BatchResult, _Plant, _Proposed, _Quad, draw_noise
+from .batched import BatchResult, _Plant, _Proposed, _Quad, batch_inputs, draw_noise
 
 
 def unsupported_rigid(cfg: Config) -> list[str]:
@@ -172,27 +172,12 @@ def simulate_batch_rigid(
     why = unsupported_rigid(cfg)
     if why:
         raise ValueError("batched rigid-body engine cannot run this config: " + "; ".join(why))
-    seeds = np.asarray(seeds, dtype=np.int64)
-    N = seeds.shape[0]
-    f = {k: np.ones(N) for k in ("load_mass", "cable_length", "quad_mass", "thrust_scale")}
-    for k, v in (factors or {}).items():
-        f[k] = np.asarray(v, dtype=float)
-    pr = {}
-    for k, v in (params or {}).items():
-        if k not in TUNABLE:
-            raise ValueError(f"params: {k} cannot vary per run (one of {', '.join(TUNABLE)})")
-        a = np.asarray(v, dtype=float)
-        if a.shape != (N,):
-            raise ValueError(f"params: {k} has shape {a.shape}, expected ({N},)")
-        pr[k] = a
+    seeds, N, f, pr, sig_p, sig_v, with_noise = batch_inputs(
+        cfg, seeds, factors, params, noise_scale
+    )
     sc = cfg.scenario
     h = 1.0 / cfg.sim.control_rate
     n_steps = int(round(sc.duration / h))
-    ns = np.ones(N) if noise_scale is None else np.asarray(noise_scale, dtype=float)
-    if ns.shape != (N,) or not np.all(np.isfinite(ns) & (ns >= 0.0)):
-        raise ValueError(f"noise_scale: expected {N} finite values >= 0")
-    sig_p, sig_v = sc.noise.sigma_p * ns, sc.noise.sigma_v * ns
-    with_noise = (sig_p > 0.0) | (sig_v > 0.0)
     noisy = bool(with_noise.any())
     t0 = time.perf_counter()
     step = rk.kernel(True)
