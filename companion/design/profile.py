@@ -21,7 +21,16 @@ from companion.config import Config
 
 from .inner import Response, attitude_response, thrust_response
 from .linear import Gains, Plant
-from .optimize import OMEGA_PERF, PROOF_BOUNDS, Design, Margins, choose_preview, design_gains
+from .optimize import (
+    OMEGA_PERF,
+    PREVIEW_MAX_S,
+    PROOF_BOUNDS,
+    Design,
+    Margins,
+    choose_preview,
+    design_gains,
+    loop_lag,
+)
 
 THRUST_HEADROOM = 1.15  # limits.thrust_max must exceed the weight by this much
 TILT_THRUST = 1.1  # at full tilt, thrust_max must still give this much of the weight upwards
@@ -44,8 +53,13 @@ class Designed:
     required: Margins = field(default_factory=Margins)
     header: list[str] = field(default_factory=list)
     hover_check: dict[str, Any] | None = None  # design/check.fly of the kept design
-    preview_s: float = 0.0  # controller.reference_preview_s chosen (optimize.choose_preview)
+    # controller.reference_preview_s chosen: optimize.choose_preview (linear), then with the
+    # offline check design/check.py preview_on_circle
+    preview_s: float = 0.0
     circle_error_preview_per_m: float = 0.0  # on the performance plant, with that preview
+    preview_linear_s: float = 0.0  # the linear model's choice (optimize.choose_preview)
+    # (preview, offline mission-circle steady RMSE) as check.preview_on_circle flew them
+    preview_flown: list[tuple[float, float]] = field(default_factory=list)
 
 
 def check_inputs(cfg: Config) -> None:
@@ -212,7 +226,33 @@ def design_profile(cfg: Config, seed: int = 0, check: bool = True) -> Designed:
         + (", per attempt, the best kept: " if len(tried) > 1 else ": ")
         + "; ".join(tried)
     )
+    _preview_on_circle(cfg, out)
     return out
+
+
+def _preview_on_circle(cfg: Config, out: Designed) -> None:
+    """Replace the linear model's preview of ``out`` by the one the offline circle flies best
+    (design/check.py ``preview_on_circle``), re-fly the hover with it, and say so in the header."""
+    from .check import fly, preview_on_circle
+
+    tau_lin = out.preview_s
+    if tau_lin <= 0.0:
+        return
+    tau_max = min(PREVIEW_MAX_S, loop_lag(performance_plant(cfg, out.nominal)))
+    tau, flown = preview_on_circle(apply_sections(cfg, out.sections), tau_lin, tau_max, OMEGA_PERF)
+    out.sections["controller"]["reference_preview_s"] = tau
+    out.preview_s, out.preview_flown = tau, flown
+    line = (
+        "Reference preview on the offline mission-circle (the linear model leaves the observers "
+        "out): " + ", ".join(f"{t:.3f} s {e:.3f} m" for t, e in flown) + f"; written: {tau:.3f} s"
+    )
+    if abs(tau - tau_lin) > 1e-9:
+        h = fly(apply_sections(cfg, out.sections), "hover")
+        out.hover_check = h
+        line += f", hover with it {h['rmse_steady_m']:.3f} m" + (
+            " DIVERGED" if h["diverged"] else ""
+        )
+    out.header.append(line)
 
 
 def _design_once(cfg: Config, seed: int, required: Margins) -> Designed:
@@ -292,6 +332,7 @@ def _design_once(cfg: Config, seed: int, required: Margins) -> Designed:
         sections["thrust_model"] = tm
     out = Designed(sections, d, att, thr, nominal, required=required)
     out.preview_s, out.circle_error_preview_per_m = _r(tau), err_tau
+    out.preview_linear_s = out.preview_s
     out.header = header_lines(cfg, out)
     return out
 
@@ -333,7 +374,7 @@ def header_lines(cfg: Config, r: Designed) -> list[str]:
         f"  Predicted circle RMSE: {0.8 * d.circle_error_per_m:.3f} m; margins "
         + ("met" if d.meets else "NOT all met"),
         f"  Reference preview (controller.reference_preview_s, a feed-forward: the margins are "
-        f"the same): {r.preview_s:.3f} s, chosen on the nominal circle with the body drag "
+        f"the same): {r.preview_s:.3f} s, the linear model's choice on the nominal circle with the body drag "
         f"({body_drag(cfg):g} N/(m/s), fed forward: controller.drag_ff) modelled: "
         f"{0.8 * r.circle_error_preview_per_m:.3f} m predicted",
         "Margins achieved (decay rate = -max Re(lambda), 1/s; damping = least zeta):",
