@@ -231,8 +231,8 @@ def test_gate_rejects_nonfinite_and_clamps() -> None:
 
 
 # -- state machine -------------------------------------------------------------------------------
-def _inp(t, link=True, in_mode=False, armed=True, health="ok", mode="posctl", reason=""):
-    return Inputs(t, link, in_mode, armed, health, reason, mode)
+def _inp(t, link=True, in_mode=False, armed=True, health="ok", mode="posctl", reason="", speed=0.0):
+    return Inputs(t, link, in_mode, armed, health, reason, mode, speed)
 
 
 def _to_request(sm: FlightStateMachine) -> float:
@@ -433,3 +433,57 @@ def test_latency_histogram_is_fixed_memory_and_accurate() -> None:
         assert exact <= h.percentile(p) <= exact + h.BIN_MS + 1e-12
     assert len(h.counts) == h.N_BINS + 1  # no growth with the number of samples
     assert h.percentile(100) == math.inf  # the 80 ms sample is in the overflow bin
+
+
+def _prestreamed(sm: FlightStateMachine) -> float:
+    """To PRESTREAM at t = 0.2 with the vehicle at rest; returns that time."""
+    sm.step(_inp(0.0, link=False))
+    sm.step(_inp(0.1, health="wait"))
+    assert sm.step(_inp(0.2)).stream == HOVER and sm.phase == Phase.PRESTREAM
+    return 0.2
+
+
+def test_statemachine_requests_the_mode_only_once_the_vehicle_holds_still() -> None:
+    c = cfg()
+    assert c.mission.engage_max_speed == 0.15
+    sm = FlightStateMachine(c)
+    t0 = _prestreamed(sm)
+    t = t0
+    # Drifting at 0.3 m/s well past the pre-stream: keep pre-streaming, request nothing.
+    while t < t0 + c.mission.prestream_s + 5.0:
+        t += 0.01
+        a = sm.step(_inp(t, speed=0.3))
+        assert a.stream == HOVER and a.request_mode is None
+    assert sm.phase == Phase.PRESTREAM
+    a = sm.step(_inp(t + 0.01, speed=None))  # no estimate of the speed: not settled either
+    assert a.request_mode is None
+    a = sm.step(_inp(t + 0.02, speed=0.14))
+    assert a.request_mode == "offboard" and sm.phase == Phase.REQUEST_MODE
+
+
+def test_statemachine_ends_without_engaging_when_the_vehicle_never_settles() -> None:
+    c = cfg()
+    sm = FlightStateMachine(c)
+    t = _prestreamed(sm)
+    end = t + c.mission.prestream_s + c.mission.engage_settle_timeout_s
+    while not sm.terminal:
+        t += 0.05
+        a = sm.step(_inp(t, speed=0.4))
+        assert a.request_mode is None and a.engage is False
+    assert sm.phase == Phase.DONE and end <= t <= end + 0.06
+    assert "engage_max_speed" in sm.final_reason and "0.40 m/s" in sm.final_reason
+
+
+def test_statemachine_speed_gate_off_and_pilot_engage() -> None:
+    c = cfg()
+    c.mission.engage_max_speed = None
+    sm = FlightStateMachine(c)
+    t = _prestreamed(sm) + c.mission.prestream_s + 0.01
+    assert sm.step(_inp(t, speed=2.0)).request_mode == "offboard"
+    # The pilot's own switch is the pilot's call: not gated on the speed.
+    c = cfg()
+    c.mission.engage = "pilot"
+    sm = FlightStateMachine(c)
+    t = _prestreamed(sm) + c.mission.prestream_s + 0.01
+    a = sm.step(_inp(t, in_mode=True, mode="offboard", speed=0.5))
+    assert a.engage and sm.phase == Phase.ENGAGED

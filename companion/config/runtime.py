@@ -204,6 +204,21 @@ class MissionConfig(Strict):
     engage_coast_s: float = Field(
         0.5, ge=0, le=5, description="s, decay of the start velocity (below-vehicle)"
     )
+    # The mode is requested only once the vehicle holds still: on PX4 SIH the autopilot's Hold was
+    # still drifting at 0.06-0.47 m/s when the pre-stream ended, and every engage peak over 0.3 m
+    # (3 of 16 flights, docs/firmware_sitl.md) started from such a drift.
+    engage_max_speed: float | None = Field(
+        0.15,
+        gt=0,
+        description="m/s: request OFFBOARD/GUIDED only when the measured vehicle speed is below "
+        "this (null: no check); with mission.engage: pilot it is not checked",
+    )
+    engage_settle_timeout_s: float = Field(
+        20.0,
+        gt=0,
+        description="s after the pre-stream: still not below engage_max_speed, the flight ends "
+        "without engaging",
+    )
     # Identification doublets on the set point (companion identify; docs/identify.md).
     identify: IdentifyExcitation = IdentifyExcitation()
     # 'request': after the pre-stream the app asks for OFFBOARD/GUIDED itself. 'pilot': it keeps

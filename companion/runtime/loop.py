@@ -518,7 +518,8 @@ class Runtime:
                     level, reason = "wait", att_problem
         if self._stop_hard:
             sm.stop_now(now, "stopped by operator")
-        act = sm.step(Inputs(now, link_alive, in_mode, armed, level, reason, mode))
+        speed = None if st is None else math.sqrt(sum(c * c for c in st.v_Q))
+        act = sm.step(Inputs(now, link_alive, in_mode, armed, level, reason, mode, speed))
         if act.request_mode and link is not None:
             self._spawn(self._request_mode(act.request_mode), "set_mode")
         if act.arm and link is not None:

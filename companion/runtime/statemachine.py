@@ -6,7 +6,9 @@
 * WAIT_LINK: no autopilot heartbeat. WAIT_MOCAP: no valid estimate (or the vehicle is disarmed
   and ``arm`` is off: the pilot arms and takes off).
 * PRESTREAM: hover set points (current attitude, hover thrust) for ``mission.prestream_s`` (>= 1 s)
-  so PX4 sees an established offboard stream before the switch.
+  so PX4 sees an established offboard stream before the switch, and then until the vehicle's
+  measured speed is below ``mission.engage_max_speed`` (DONE without engaging after
+  ``mission.engage_settle_timeout_s``).
   With ``mission.engage: pilot`` it stays here, streaming, until the pilot selects the mode.
 * REQUEST_MODE: one DO_SET_MODE to OFFBOARD (px4) / GUIDED (ardupilot), optionally one arm
   request; keep pre-streaming until the HEARTBEAT shows the mode.
@@ -64,6 +66,7 @@ class Inputs:
     health: str
     reason: str = ""
     mode: str = ""
+    speed: float | None = None  # m/s, the vehicle's measured speed (None: no estimate)
 
 
 @dataclass(slots=True)
@@ -264,6 +267,22 @@ class FlightStateMachine:
                     return self._engage(now, f"pilot selected {inp.mode}")
                 return Actions(stream=HOVER)
             if inp.health == "ok" and streamed:
+                m = self.cfg.mission
+                if m.engage_max_speed is not None and not (
+                    inp.speed is not None and inp.speed <= m.engage_max_speed
+                ):
+                    waited = now - self.t_phase - m.prestream_s
+                    if waited >= m.engage_settle_timeout_s:
+                        speed = "unknown" if inp.speed is None else f"{inp.speed:.2f} m/s"
+                        self._go(
+                            now,
+                            Phase.DONE,
+                            f"vehicle did not settle below mission.engage_max_speed "
+                            f"{m.engage_max_speed} m/s within {m.engage_settle_timeout_s} s "
+                            f"(now {speed}): not engaging",
+                        )
+                        return Actions(finished=True)
+                    return Actions(stream=HOVER)
                 if self.dry_run:
                     return self._engage(now, "dry run: engaging without a mode switch")
                 self._go(now, Phase.REQUEST_MODE, f"pre-streamed {now - self.t_phase:.2f} s")
