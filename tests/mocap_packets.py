@@ -73,8 +73,10 @@ def natnet_frame(
     precision: bool | None = None,
     rb_size_override: int | None = None,
     header_len_delta: int = 0,
+    ticks: tuple[int, int, int] = (111, 222, 333),
 ) -> bytes:
-    """A complete NAT_FRAMEOFDATA packet (with ``<HH`` header)."""
+    """A complete NAT_FRAMEOFDATA packet (with ``<HH`` header); ``ticks``: the suffix's
+    mid-exposure, data-received and transmit stamps (server clock ticks)."""
     sized = version >= (4, 1)
     out = struct.pack("<i", frame_no)
     ms = b"".join(
@@ -106,7 +108,7 @@ def natnet_frame(
             for ch in channels:
                 g += struct.pack("<i", len(ch)) + b"".join(struct.pack("<f", f) for f in ch)
         out += _section(len(group), g, sized)
-    out += struct.pack("<IIdQQQ", 0x01020304, 0, timestamp, 111, 222, 333)
+    out += struct.pack("<IIdQQQ", 0x01020304, 0, timestamp, *ticks)
     if precision is None:
         precision = sized
     if precision:
@@ -116,11 +118,13 @@ def natnet_frame(
 
 
 def natnet_server_info(
-    natnet_version: tuple[int, int, int, int] = (4, 1, 0, 0), name: str = "Motive"
+    natnet_version: tuple[int, int, int, int] = (4, 1, 0, 0),
+    name: str = "Motive",
+    clock_hz: int = 10_000_000,
 ) -> bytes:
     payload = name.encode().ljust(256, b"\0") + bytes((3, 1, 0, 0)) + bytes(natnet_version)
     # Newer servers append: high-res clock frequency, data port, multicast flag and group.
-    payload += struct.pack("<QHB4B", 10_000_000, 1511, 0, 239, 255, 42, 99)
+    payload += struct.pack("<QHB4B", clock_hz, 1511, 0, 239, 255, 42, 99)
     return struct.pack("<HH", 1, len(payload)) + payload
 
 

@@ -124,3 +124,64 @@ def test_connect_is_retried_until_server_answers():
                 cmd_t.close()
 
     asyncio.run(asyncio.wait_for(main(), 20.0))
+
+
+class StampingMotive(FakeMotive):
+    """FakeMotive whose server info carries a 1 MHz high-resolution clock."""
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        msg_id, _ = struct.unpack_from("<HH", data)
+        if msg_id == 0:
+            self.received.append((msg_id, addr))
+            self.clients.add(addr)
+            self.transport.sendto(
+                natnet_server_info((*self.version, 0, 0), clock_hz=1_000_000), addr
+            )
+            return
+        super().datagram_received(data, addr)
+
+
+def test_frame_exposure_time_from_the_servers_stamps():
+    """The real receiver over 127.0.0.1: a frame whose transmit stamp is 6.5 ms after its
+    mid-exposure (1 MHz server clock) was exposed 6.5 ms before it was received; without the
+    clock's frequency (a configured version, no server info) it has no exposure time."""
+
+    async def main():
+        loop = asyncio.get_running_loop()
+        cmd_t, motive = await loop.create_datagram_endpoint(
+            StampingMotive, local_addr=("127.0.0.1", 0)
+        )
+        data_t, _ = await loop.create_datagram_endpoint(
+            asyncio.DatagramProtocol, local_addr=("127.0.0.1", 0)
+        )
+        cfg = MocapConfig(
+            format="natnet",
+            listen="127.0.0.1:0",
+            natnet_server="127.0.0.1",
+            natnet_command_port=cmd_t.get_extra_info("sockname")[1],
+            bodies=MocapBodies(vehicle=11, load=12),
+        )
+        rx = MocapReceiver(cfg)
+        try:
+            await rx.start()
+            await _wait(lambda: rx.parser.server is not None)
+            assert rx.parser.server.clock_hz == 1_000_000
+            (client,) = motive.clients
+            rbs = [natnet_rigid_body(11, (0, 0, -1.0)), natnet_rigid_body(12, (0, 0, -0.6))]
+            mid = 5_000_000
+            data_t.sendto(natnet_frame((4, 1), 1, rbs, ticks=(mid, mid + 2000, mid + 6500)), client)
+            await _wait(lambda: rx.latest is not None and rx.latest.seq == 1)
+            f = rx.latest
+            assert f.t_exposure is not None
+            assert abs((f.t_recv - f.t_exposure) - 0.0065) < 1e-9
+            # A transmit stamp before the exposure is not a latency: no exposure time.
+            data_t.sendto(natnet_frame((4, 1), 2, rbs, ticks=(mid, mid, mid - 10)), client)
+            await _wait(lambda: rx.latest.seq == 2)
+            assert rx.latest.t_exposure is None
+        finally:
+            rx.close()
+            await asyncio.sleep(0.05)
+            cmd_t.close()
+            data_t.close()
+
+    asyncio.run(asyncio.wait_for(main(), 20.0))

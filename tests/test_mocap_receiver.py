@@ -237,3 +237,29 @@ def test_unknown_format_and_custom_registry():
             assert rx.latest.seq == 42 and rx.latest.vehicle is None
 
     run(main())
+
+
+def test_qslm_exposure_time_with_a_shared_clock():
+    """QSLM's t_us is the sender's clock: with ``sender_clock: shared`` (a sender on this host's
+    CLOCK_MONOTONIC) it is the exposure time; a stamp off this clock is counted and not used;
+    with the default ``own`` there is none."""
+    now = [100.0]
+
+    def pkt(seq: int, t: float) -> bytes:
+        return qslm_packet(
+            seq, int(round(t * 1e6)), [qslm_body(1, (0, 0, -1.0)), qslm_body(2, (0, 0, -0.6))]
+        )
+
+    async def main():
+        async with MocapReceiver(cfg(sender_clock="shared"), clock=lambda: now[0]) as rx:
+            await send_all(rx, [pkt(1, 99.992)])
+            assert rx.latest.t_exposure == pytest.approx(99.992)
+            assert rx.latest.t_recv - rx.latest.t_exposure == pytest.approx(0.008)
+            await send_all(rx, [pkt(2, 5.0)])  # the sender's own epoch: not this clock
+            assert rx.latest.seq == 2 and rx.latest.t_exposure is None
+            assert rx.stats.exposure_clock_mismatch == 1
+        async with MocapReceiver(cfg(), clock=lambda: now[0]) as rx:
+            await send_all(rx, [pkt(1, 99.992)])
+            assert rx.latest.t_exposure is None
+
+    run(main())

@@ -288,6 +288,7 @@ class QslmSender:
     vehicle: tuple[float, float, float] = (0.0, 0.0, -1.5)
     load: tuple[float, float, float] = (0.0, 0.0, -1.1)
     garbage_every: int = 0  # every n-th frame also send one malformed datagram of each kind
+    stamp_age_s: float = 0.0  # the capture stamp this much before the send (a mocap latency)
     sent: int = 0
     garbage_sent: int = 0
     t_last: float = 0.0
@@ -327,7 +328,8 @@ class QslmSender:
                 continue
             seq += 1
             now = time.monotonic()
-            pkt = qslm_frame(seq, int(now * 1e6), [(1, self.vehicle), (2, self.load)])
+            stamp = int((now - self.stamp_age_s) * 1e6)
+            pkt = qslm_frame(seq, stamp, [(1, self.vehicle), (2, self.load)])
             try:
                 self.sock.sendto(pkt, ("127.0.0.1", self.port))
                 self.t_last = now

@@ -28,6 +28,11 @@ class MocapConfig(Strict):
     # What the mocap system is set to stream at (the wire formats carry no rate): check-config
     # compares it with the control and forwarding rates.
     expected_rate_hz: float = Field(120.0, gt=0, le=2000, description="frames per second")
+    # The QSLM sender's t_us clock: "own" (unknown to the companion), or "shared": this host's
+    # CLOCK_MONOTONIC (a sender on the same machine), so each frame's age since its capture is
+    # known and logged (mocap_exposure_age_ms, for companion identify). NatNet gives the age
+    # itself (mid-exposure and transmit stamps), whatever this says.
+    sender_clock: Literal["own", "shared"] = "own"
     # NatNet specifics
     natnet_server: str | None = None
     natnet_version: str | None = None

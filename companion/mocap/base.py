@@ -38,11 +38,14 @@ class BodyPose:
 
 @dataclass(slots=True)
 class MocapFrame:
-    """All bodies of one mocap frame. ``t_sender`` is the sender's clock in seconds, if known."""
+    """All bodies of one mocap frame. ``t_sender`` is the sender's clock in seconds, if known;
+    ``sender_latency_s``: how old the exposure was when the sender sent it, if the protocol says
+    (NatNet's mid-exposure and transmit stamps)."""
 
     seq: int
     t_sender: float | None
     bodies: list[BodyPose] = field(default_factory=list)
+    sender_latency_s: float | None = None
 
 
 # A parser maps one datagram to a frame, or to None when the datagram is a valid non-frame message

@@ -138,6 +138,9 @@ class ServerInfo:
     app_name: str
     app_version: tuple[int, int, int, int]
     natnet_version: tuple[int, int, int, int]
+    # The server's high-resolution clock (ticks per second; NatNet 3.0+ appends it), which the
+    # frames' mid-exposure and transmit stamps count in. None: not sent.
+    clock_hz: int | None = None
 
     @property
     def version(self) -> Version:
@@ -146,14 +149,18 @@ class ServerInfo:
 
 def parse_server_info(payload: bytes | memoryview) -> ServerInfo:
     """NAT_SERVERINFO payload: 256-byte NUL-padded app name, app version, NatNet version (4 B each);
-    newer servers append clock/port/multicast fields, which are ignored."""
+    3.0+ servers append the high-resolution clock's frequency (``<Q``, kept: it converts the
+    frames' exposure stamps) and the data port, multicast flag and group (ignored)."""
     if len(payload) < 264:
         raise MocapParseError("truncated", "server info")
     raw = bytes(payload[:256])
     name = raw.split(b"\0", 1)[0].decode("utf-8", "replace")
     app = tuple(payload[256:260])
     nat = tuple(payload[260:264])
-    return ServerInfo(name, app, nat)  # type: ignore[arg-type]
+    hz: int | None = None
+    if nat[0] >= 3 and len(payload) >= 272:
+        hz = struct.unpack_from("<Q", payload, 264)[0] or None
+    return ServerInfo(name, app, nat, hz)  # type: ignore[arg-type]
 
 
 def _skip_rb_desc(r: _Reader, ver: Version, names: dict[int, str]) -> None:
@@ -217,8 +224,11 @@ def parse_frame_of_data(
     ver: Version,
     transform: FrameTransform = _IDENTITY,
     names: dict[int, str] | None = None,
+    clock_hz: int | None = None,
 ) -> MocapFrame:
-    """NAT_FRAMEOFDATA payload (after the ``<HH`` header) -> rigid bodies in NED/FRD."""
+    """NAT_FRAMEOFDATA payload (after the ``<HH`` header) -> rigid bodies in NED/FRD. With the
+    server's clock frequency ``clock_hz`` (NAT_SERVERINFO), ``sender_latency_s`` is the server's
+    own latency, mid-exposure to transmit (the suffix's ticks)."""
     if not (3, 0) <= ver < (5, 0):
         raise MocapParseError("version", f"NatNet {ver} unsupported")
     sized = ver >= (4, 1)
@@ -308,8 +318,17 @@ def parse_frame_of_data(
         if rest < short:
             raise MocapParseError("truncated", f"suffix {rest} bytes")
         raise MocapParseError("length", f"{rest} bytes after devices")
-    ts = r.take(SUFFIX)[2]
-    return MocapFrame(seq=frame_no, t_sender=ts if math.isfinite(ts) else None, bodies=bodies)
+    _tc, _sub, ts, mid_exposure, _rx, tx = r.take(SUFFIX)
+    latency: float | None = None
+    # Ticks of one clock: a transmit before the exposure, or a second or more, is not a latency.
+    if clock_hz and 0 < mid_exposure <= tx and tx - mid_exposure < clock_hz:
+        latency = (tx - mid_exposure) / clock_hz
+    return MocapFrame(
+        seq=frame_no,
+        t_sender=ts if math.isfinite(ts) else None,
+        bodies=bodies,
+        sender_latency_s=latency,
+    )
 
 
 @dataclass(slots=True)
@@ -328,7 +347,8 @@ class NatNetParser:
         if msg_id == NAT_FRAMEOFDATA:
             if self.version is None:
                 raise MocapParseError("noversion", "NatNet version not known yet")
-            return parse_frame_of_data(payload, self.version, self.transform, self.names)
+            hz = self.server.clock_hz if self.server is not None else None
+            return parse_frame_of_data(payload, self.version, self.transform, self.names, hz)
         if msg_id == NAT_SERVERINFO:
             info = parse_server_info(payload)
             self.server = info

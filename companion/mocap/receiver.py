@@ -10,6 +10,7 @@ import asyncio
 import contextlib
 import ipaddress
 import logging
+import math
 import socket
 import time
 from collections.abc import Callable, Mapping
@@ -41,6 +42,9 @@ ParserFactory = Callable[[MocapConfig, FrameTransform], Parser]
 RESYNC_RUN = 3
 # A forward jump larger than this is a restart/resync too, not that many lost frames.
 MAX_GAP = 1 << 16
+# mocap.sender_clock: shared: a capture stamp this far behind the receive time (or ahead of it) is
+# not on this clock: counted (stats.exposure_clock_mismatch), no exposure time.
+MAX_EXPOSURE_AGE_S = 1.0
 _U32 = 0xFFFFFFFF
 
 
@@ -83,6 +87,10 @@ class TrackedFrame:
     vehicle: BodyPose | None
     load: BodyPose | None
     bodies: list[BodyPose] = field(default_factory=list)
+    # When the exposure was, on the receive clock (None: the stream does not say): NatNet's
+    # mid-exposure-to-transmit stamps before ``t_recv`` (the LAN's transit not counted), or the
+    # QSLM capture stamp itself when ``mocap.sender_clock: shared``.
+    t_exposure: float | None = None
 
 
 @dataclass(slots=True)
@@ -100,6 +108,7 @@ class ReceiverStats:
     resyncs: int = 0
     control: int = 0  # valid non-frame messages (NatNet server info, model definitions)
     callback_errors: int = 0
+    exposure_clock_mismatch: int = 0  # sender_clock: shared, but a stamp off this clock
     last_rx_time: float | None = None
 
     @property
@@ -332,10 +341,23 @@ class MocapReceiver:
         st.reordered += 1
         return False
 
+    def _exposure(self, frame: MocapFrame, t: float) -> float | None:
+        """The frame's exposure time on the receive clock, if the stream gives it."""
+        if frame.sender_latency_s is not None:
+            return t - frame.sender_latency_s
+        ts = frame.t_sender
+        if self.cfg.sender_clock == "shared" and ts is not None and math.isfinite(ts):
+            if 0.0 <= t - ts <= MAX_EXPOSURE_AGE_S:
+                return ts
+            self.stats.exposure_clock_mismatch += 1
+        return None
+
     def _accept(self, frame: MocapFrame, t: float) -> TrackedFrame:
         vehicle = next((b for b in frame.bodies if self._is_vehicle(b)), None)
         load = next((b for b in frame.bodies if self._is_load(b)), None)
-        tf = TrackedFrame(frame.seq, frame.t_sender, t, vehicle, load, frame.bodies)
+        tf = TrackedFrame(
+            frame.seq, frame.t_sender, t, vehicle, load, frame.bodies, self._exposure(frame, t)
+        )
         self.latest = tf
         self.stats.accepted += 1
         if self.on_frame is not None:

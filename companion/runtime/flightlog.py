@@ -109,7 +109,8 @@ class CycleRecord:
     ap_boot_ms: float | None = None
     # How old the newest mocap frame's exposure was at this row (s), on this row's clock: the
     # simulators know it (companion identify splits the mocap latency from the inner loop's delay
-    # with it); a flight leaves it empty (the sender's clock is not the companion's).
+    # with it); a flight has it where the stream stamps its exposures (NatNet's mid-exposure and
+    # transmit ticks; QSLM with mocap.sender_clock: shared), else it is empty.
     mocap_exposure_age: float | None = None
 
 

@@ -179,6 +179,7 @@ class Runtime:
         self.mocap: Any = None
         self.link: Any = None
         self.flightlog: FlightLog | None = None
+        self._t_exposure: float | None = None  # exposure time of the frame the estimate uses
         self.preflight_ok = self.dry_run
         self.refusal: str | None = None
         self.late_cycles = 0
@@ -602,9 +603,13 @@ class Runtime:
                 self._F_applied = (0.0, 0.0, -safe.thrust_n)
 
         # Everything below is bookkeeping, after the set point has left.
+        if new_frame and est is not None and est.seq == frame.seq:
+            self._t_exposure = frame.t_exposure
         if est is not None:
             rec.seq = est.seq
             rec.mocap_age = now - est.t
+            if self._t_exposure is not None:  # the stream stamps its exposures (identify)
+                rec.mocap_exposure_age = now - self._t_exposure
             rec.cable_len = est.cable_length
             rec.flags = est.flags()
         if st is not None:
