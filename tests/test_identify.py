@@ -570,17 +570,99 @@ def test_identify_recovers_a_second_order_loop_and_the_latencies(tmp_path: Path,
 
 
 @pytest.mark.slow
-def test_identify_design_fly_meets_the_circle_on_the_true_vehicle(tmp_path: Path) -> None:
-    """Issue 16's Done-when: ardupilot-quad (its preset's delays), identified from the quad
-    baseline's identification flight, designed from the identified vehicle file only, flown on
-    the TRUE vehicle: mission-circle engaged over 3 s at <= 0.10 m and better than quad
-    (measured 0.034 m against 0.085 m)."""
+@pytest.mark.parametrize(
+    "config,preset", [("ardupilot_mocap", "ardupilot-quad"), ("px4_mocap", "px4-sih")]
+)
+def test_identify_design_fly_meets_the_circle_on_the_true_vehicle(
+    tmp_path: Path, config: str, preset: str
+) -> None:
+    """Issue 16's Done-when: each preset (its delays, noise and inner-loop model), identified
+    from the quad baseline's identification flight, designed from the identified vehicle file
+    over the preset, flown on the TRUE vehicle: mission-circle engaged over 3 s at <= 0.10 m and
+    better than quad (docs/bringup.md's table). px4-sih: the design feeds forward the identified
+    drag (SIH_KDV 1.0), and the telemetry delay it cannot determine is the preset's."""
     sys.path.insert(0, str(ROOT / "tools"))
     from identify_design import run
 
-    out = run("ardupilot_mocap", "ardupilot-quad", [], 2, tmp_path)
-    assert out["identified"]["roll"]["damping"] == pytest.approx(1.07, rel=0.10)
+    out = run(config, preset, [], 2, tmp_path)
+    if preset == "ardupilot-quad":
+        assert out["identified"]["roll"]["damping"] == pytest.approx(1.07, rel=0.10)
+    else:
+        assert out["body_drag"]["written"]
+        assert out["drag_ff"] == pytest.approx(out["body_drag_true"], rel=0.10)
+        assert "attitude_delay_s" not in out["delays"]
     c, q = out["circle_true"], out["circle_true_quad"]
     assert not c["diverged"] and c["rmse_steady_m"] <= 0.10
     assert c["rmse_steady_m"] < q["rmse_steady_m"]
     assert not out["hover_true"]["diverged"] and out["hover_true"]["rmse_steady_m"] <= 0.05
+
+
+# ------------------------------------------------------------------------- the body drag
+# The true drag of each flight: the preset's (px4-sih: SIH_KDV 1.0 N/(m/s)) and ones that differ
+# from the preset's, so that the fit cannot be the preset read back.
+DRAG = {
+    "px4-sih": ("px4_mocap", "px4-sih", []),
+    "px4-sih 0.5": ("px4_mocap", "px4-sih", ["plant.rigid_body.body_drag=0.5"]),
+    "ardupilot-quad 1.6": ("ardupilot_mocap", "ardupilot-quad", ["plant.rigid_body.body_drag=1.6"]),
+}
+
+
+@pytest.mark.parametrize("name", list(DRAG))
+def test_identify_recovers_the_body_drag_and_design_reads_it(tmp_path: Path, name: str) -> None:
+    """The identification mission's legs (up to 1.5 m/s after the doublets) give the body drag
+    within 10 % of the truth, from the horizontal force balance; identify writes it to
+    plant.rigid_body.body_drag (with its 1-sigma and fit in the identify block), and a design
+    from the vehicle file over the preset feeds forward the identified drag, not the preset's."""
+    from companion.commands.identify import vehicle_document
+    from companion.design.profile import body_drag, design_profile
+
+    config, preset, sets = DRAG[name]
+    true = load_config(config, sets, vehicle_preset=preset).config
+    c_true = true.plant.rigid_body.body_drag
+    log = _fly(tmp_path, "drag", config, preset, ["controller.type=quad", *sets], "identify")
+    v = true.vehicle
+    res = identify_flight(read_flightlog(log), v.quad_mass, v.load_mass, v.gravity)
+    assert res.drag is not None and res.body_drag_written, res.notes
+    assert res.drag.drag_n_per_ms == pytest.approx(c_true, rel=0.10), res.drag.line()
+    assert res.drag.speed_max > 1.0  # the legs, not the doublets' drift
+    assert abs(res.drag.drag_n_per_ms - c_true) < 4 * res.drag.sigma + 0.02 * c_true
+    doc = vehicle_document(res, true, str(log), None)
+    written = doc["plant"]["rigid_body"]["body_drag"]
+    assert written == pytest.approx(res.drag.drag_n_per_ms, rel=5e-3)  # 3 digits
+    assert doc["identify"]["body_drag"]["written"] is True
+    assert doc["identify"]["sigma"]["body_drag"] == pytest.approx(res.drag.sigma, rel=0.01)
+    vfile = tmp_path / "vehicle.yaml"
+    vfile.write_text(yaml.safe_dump(doc, sort_keys=False))
+    id_cfg = load_config(config, [], vehicle_preset=preset, vehicle_file=vfile).config
+    assert body_drag(id_cfg) == written
+    if sets:  # the preset below the file says otherwise: the design must not see it
+        assert abs(load_config(config, vehicle_preset=preset).config.plant.rigid_body.body_drag
+                   - written) > 0.2 * c_true  # fmt: skip
+    assert design_profile(id_cfg).sections["controller"]["drag_ff"] == written
+    if name == "px4-sih":
+        # Its own preset (PX4 model, SIH's IMU noise, EKF error 1.5 deg): the telemetry delay's
+        # fit is too uncertain to write (1-sigma above 10 ms; 34 +- 23 ms for a true 4 ms):
+        # reported, left out of plant.delays, so the deployment's value stands.
+        assert not res.attitude_delay_written and res.sigma["attitude_delay_s"] > 0.01
+        assert "attitude_delay_s" not in doc["plant"]["delays"]
+        assert doc["identify"]["attitude_delay"]["written"] is False
+        assert id_cfg.plant.delays.attitude_delay_s == true.plant.delays.attitude_delay_s
+
+
+def test_identify_without_the_legs_does_not_write_a_drag(tmp_path: Path) -> None:
+    """A hold with doublets only (no horizontal speed): the drag is reported, not written, and
+    the note says to fly the legs; the other fits are unaffected."""
+    from companion.commands.identify import vehicle_document
+
+    sets = ["controller.type=quad", "scenario.reference.kind=hover",
+            "scenario.reference.point=[0,0,-1]", "scenario.duration=30"]  # fmt: skip
+    log = _fly(tmp_path, "hold", "ardupilot_mocap", "ardupilot-quad", sets, "identify")
+    cfg = load_config("ardupilot_mocap", vehicle_preset="ardupilot-quad").config
+    v = cfg.vehicle
+    res = identify_flight(read_flightlog(log), v.quad_mass, v.load_mass, v.gravity)
+    assert res.drag is not None and not res.body_drag_written
+    assert res.drag.speed_max < 0.8
+    assert any("legs" in n and "body drag" in n for n in res.notes), res.notes
+    doc = vehicle_document(res, cfg, str(log), None)
+    assert "body_drag" not in doc["plant"]["rigid_body"]
+    assert doc["identify"]["body_drag"]["written"] is False

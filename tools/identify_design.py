@@ -68,6 +68,19 @@ def run(config: str, preset: str, sets: list[str], order: int, tmp: Path) -> dic
         "hover_throttle": doc["thrust_model"]["hover_throttle"],
         "cable_length": doc["vehicle"]["cable_length"],
         "sigma": doc["identify"]["sigma"],
+        "body_drag": doc["identify"]["body_drag"],
+        "body_drag_true": true_cfg.plant.rigid_body.body_drag,
+        "body_drag_design": id_cfg.plant.rigid_body.body_drag,
+        "drag_ff": d.sections["controller"]["drag_ff"],
+        "delays_true": {
+            k: getattr(true_cfg.plant.delays, k)
+            for k in ("mocap_latency_s", "attitude_delay_s", "setpoint_delay_s")
+        },
+        "delays_design": {
+            k: getattr(id_cfg.plant.delays, k)
+            for k in ("mocap_latency_s", "attitude_delay_s", "setpoint_delay_s")
+        },
+        "notes": doc["identify"]["notes"],
         "attitude_response": {
             "w": d.attitude.bandwidth_rad_s,
             "zeta": d.attitude.zeta,

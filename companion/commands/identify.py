@@ -1,6 +1,7 @@
-"""``companion identify LOG --out VEHICLE.yaml``: the vehicle's inner loop, hover throttle, delays
-and cable length fitted from a flight log (companion/sim/identify.py), written as a vehicle file
-that ``sim``, ``montecarlo``, ``tune``, ``vehicle``, ``demo`` (``--vehicle FILE``) and ``design``
+"""``companion identify LOG --out VEHICLE.yaml``: the vehicle's inner loop, hover throttle, delays,
+cable length and body drag fitted from a flight log (companion/sim/identify.py), written as a
+vehicle file that ``sim``, ``montecarlo``, ``tune``, ``vehicle``, ``demo`` (``--vehicle FILE``) and
+``design``
 load. Fly the identification mission first (``mission.identify`` / ``--scenario identify``;
 docs/identify.md).
 """
@@ -16,8 +17,8 @@ from pathlib import Path
 from typing import Any
 
 HELP = (
-    "fit the inner loop (bandwidth, delay per axis), hover throttle, delays and cable length "
-    "from a flight log and write a vehicle file"
+    "fit the inner loop (bandwidth, delay per axis), hover throttle, delays, cable length and "
+    "body drag from a flight log and write a vehicle file"
 )
 
 
@@ -119,15 +120,29 @@ def vehicle_document(res: Any, cfg: Any, log: str, ap_log: str | None) -> dict[s
             "load_mass": v.load_mass,
             "cable_length": _r(res.cable_length_m),
             "thrust_max": _r(full),
-            "rigid_body": {"motor_thrust_max": _r(full / 4.0)},
+            "rigid_body": {
+                "motor_thrust_max": _r(full / 4.0),
+                # The fitted drag (design's controller.drag_ff reads it), when determined.
+                **(
+                    {"body_drag": _r(max(res.drag.drag_n_per_ms, 0.0), 3)}
+                    if res.drag is not None and res.body_drag_written
+                    else {}
+                ),
+            },
             "identified": identified,
             "delays": {
                 "mocap_latency_s": _r(res.mocap_latency_s, 3)
                 if res.mocap_latency_s > 1e-4
                 else 0.0,
-                "attitude_delay_s": _r(res.attitude_delay_s, 3)
-                if res.attitude_delay_s > 1e-4
-                else 0.0,
+                **(
+                    {
+                        "attitude_delay_s": _r(res.attitude_delay_s, 3)
+                        if res.attitude_delay_s > 1e-4
+                        else 0.0
+                    }
+                    if res.attitude_delay_written
+                    else {}
+                ),
                 "setpoint_delay_s": 0.0,
                 **(
                     {}
@@ -158,6 +173,22 @@ def vehicle_document(res: Any, cfg: Any, log: str, ap_log: str | None) -> dict[s
                 "samples": res.cable_samples,
             },
             "delays": res.delay_note,
+            "body_drag": None
+            if res.drag is None
+            else {
+                "n_per_ms": _r(res.drag.drag_n_per_ms, 3),
+                "sigma": _r(res.drag.sigma, 2),
+                "r2": _r(res.drag.r2),
+                "residual_rms_n": _r(res.drag.residual_rms),
+                "speed_std_m_s": _r(res.drag.speed_std),
+                "speed_max_m_s": _r(res.drag.speed_max),
+                "samples": res.drag.samples,
+                "written": res.body_drag_written,
+            },
+            "attitude_delay": {
+                "s": _r(res.attitude_delay_s, 3),
+                "written": res.attitude_delay_written,
+            },
             # 1-sigma of each written parameter (fit Jacobian x residual correlation time).
             "sigma": {k: _r(v, 2) for k, v in res.sigma.items()},
             "notes": list(res.notes),
@@ -173,6 +204,9 @@ def report_lines(res: Any) -> list[str]:
     out += [f"{f.line()}  <- {name}" for name, f in res.second.items()]
     if res.thrust is not None:
         out.append(res.thrust.line())
+    if res.drag is not None:
+        written = "written" if res.body_drag_written else "not written"
+        out.append(f"{res.drag.line()}: {written} (plant.rigid_body.body_drag)")
     slope = (
         "" if res.thrust_slope_ratio is None else f", slope {res.thrust_slope_ratio:.3f} x linear"
     )

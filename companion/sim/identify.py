@@ -1,5 +1,5 @@
 """System identification from a flight log (``companion identify``): the inner loop per axis, the
-hover throttle and thrust slope, the mocap and telemetry delays, the cable length.
+hover throttle and thrust slope, the mocap and telemetry delays, the cable length, the body drag.
 
 Models and methods (pure numpy, no I/O):
 
@@ -27,6 +27,9 @@ Models and methods (pure numpy, no I/O):
   mean throttle over the mean thrust times the weight (linear through zero, as both firmwares
   scale); the doublets' local slope against that line measures the curvature.
 - **Cable length**: the median of ``|p_L - p_Q|`` from mocap, with its spread.
+- **Body drag** (:func:`fit_body_drag`): the horizontal force balance ``F_h + T b3_h = -c v_Q,h``
+  of the rigid body's linear drag (companion/model/rigid_body.py), from the mission's legs;
+  every other fit sees only the hold before them.
 
 Every fit reports R^2, the residual rms, the number of samples and the excitation it saw (the
 input's standard deviation). The second differences of mocap positions are noisy: the input and
@@ -73,6 +76,27 @@ MAX_BANDWIDTH = 200.0  # plant.identified's bound
 MOCAP_LOWPASS_HZ = 2.5
 MOCAP_HIGHPASS_HZ = 0.3
 THRUST_LOWPASS_HZ = 5.0
+# Body drag (fit_body_drag): the force balance on a low-pass this slow (the drag is the slow
+# band's physics; the doublets' fast band would only add the attitude paths' misalignment) and a
+# high-pass below the legs' band (slow external forces, e.g. the paper's 0.25-0.5 rad/s Delta_q,
+# are not drag: without it px4-sih's 0.5 N/(m/s) came out 0.50 +- 0.21, with it 0.49 +- 0.05),
+# written only when the horizontal speed peaked at this much (m/s, 1 Hz low-pass: the mission's
+# legs reach ~1.3, the doublets' drift ~0.2) and with a 1-sigma within this fraction of the value
+# (or this absolute floor, N/(m/s)).
+DRAG_LOWPASS_HZ = 1.0
+DRAG_HIGHPASS_HZ = 0.1
+MIN_DRAG_SPEED = 0.8
+MAX_DRAG_REL_SIGMA = 0.2
+MAX_DRAG_ABS_SIGMA = 0.03
+# The legs: from the first sample faster than LEG_SPEED (m/s, horizontal, 1 Hz low-pass), less
+# LEG_MARGIN_S, when at least MIN_FIT_S of flight comes before them.
+LEG_SPEED = 0.4
+LEG_MARGIN_S = 1.0
+MIN_FIT_S = 10.0
+# The telemetry delay is written only this well determined (1-sigma, s); worse is reported and
+# left to the configuration below the vehicle file (the estimator's error, when the autopilot
+# controls its own estimate, biases it: px4-sih 34 +- 21 ms for a true 4 ms).
+MAX_TELEMETRY_DELAY_SIGMA_S = 0.01
 
 
 class IdentifyError(ValueError):
@@ -194,6 +218,104 @@ def fit_lag(
 
 
 @dataclass
+class DragFit:
+    """``F_h + T b3_h(att) = -c v_h + tau d(T b3_h)/dt + bias``: the vehicle's linear body drag
+    ``c`` (N/(m/s)) from the horizontal force balance (mocap force against the thrust along the
+    reported attitude); ``tau_s``: the attitude's misalignment against the positions."""
+
+    drag_n_per_ms: float
+    sigma: float  # 1-sigma, N/(m/s)
+    r2: float  # of the drag term in the balance's residual
+    residual_rms: float  # N
+    speed_std: float  # horizontal speed's rms over the window (before the filters), m/s
+    speed_max: float  # m/s
+    samples: int
+    tau_s: float = 0.0  # the attitude's alignment used (fit_body_drag's lag_s)
+
+    def line(self) -> str:
+        return (
+            f"body drag {self.drag_n_per_ms:.3f} +-{self.sigma:.3f} N/(m/s) (horizontal force "
+            f"balance: R^2 {self.r2:.3f}, residual {self.residual_rms:.3g} N rms, speed "
+            f"rms {self.speed_std:.2f} m/s, max {self.speed_max:.2f} m/s, attitude aligned by "
+            f"{1e3 * self.tau_s:+.1f} ms, {self.samples} samples)"
+        )
+
+
+def fit_body_drag(
+    pQ: np.ndarray,
+    pL: np.ndarray,
+    att_euler: np.ndarray,
+    h: float,
+    quad_mass: float,
+    load_mass: float,
+    gravity: float,
+    lag_s: float = 0.0,
+) -> DragFit:
+    """The linear body drag ``c`` of ``F = -T b3 - c v_Q`` (NED; the rigid body's model,
+    companion/model/rigid_body.py): ``F = m_Q a_Q + m_L a_L - m_A g e3`` from both bodies' mocap
+    positions (the cable internal), ``b3`` the body z axis of the reported attitude, ``T = |F|``,
+    the attitude taken ``-lag_s`` later (``lag_s``: the mocap tilt's lag behind the telemetry,
+    :func:`fit_lag`; a misalignment ``tau`` leaves ``tau d(T b3)/dt`` in the balance, which over
+    a leg correlates with the velocity by ``-integral a^2``: ardupilot-quad's 0.8 N/(m/s) came out
+    0.92 unaligned, 3 kg x 14 ms x 2.8 1/s^2).
+    The horizontal residual ``F_h + T b3_h`` regressed on ``v_Q,h`` (both axes, an offset each:
+    the estimate's bias), everything through the same low-pass. The thrust direction is the
+    attitude itself, so no inner-loop model enters; the estimate's error is noise here (it does
+    not follow the velocity), and the mission's legs give the speed. The load's own drag
+    (``plant.load_drag``, quadratic, ~1 % of the vehicle's on the presets) is left in."""
+    lp = DRAG_LOWPASS_HZ
+    pQ_f = _lowpass(pQ, h, lp)
+    pL_f = _lowpass(pL, h, lp)
+    aQ = np.gradient(np.gradient(pQ_f, h, axis=0), h, axis=0)
+    aL = np.gradient(np.gradient(pL_f, h, axis=0), h, axis=0)
+    F = quad_mass * aQ + load_mass * aL
+    F[:, 2] -= (quad_mass + load_mass) * gravity
+    T = np.linalg.norm(F, axis=1)
+    if lag_s != 0.0:  # the attitude of the positions' instant: ``lag_s`` later in the log
+        t = np.arange(att_euler.shape[0]) * h
+        att_euler = np.column_stack(
+            [np.interp(t - lag_s, t, att_euler[:, j]) for j in range(att_euler.shape[1])]
+        )
+    r_, p_, y_ = att_euler[:, 0], att_euler[:, 1], att_euler[:, 2]
+    b3 = np.column_stack(
+        [
+            np.cos(y_) * np.sin(p_) * np.cos(r_) + np.sin(y_) * np.sin(r_),
+            np.sin(y_) * np.sin(p_) * np.cos(r_) - np.cos(y_) * np.sin(r_),
+        ]
+    )
+    Tb = _lowpass(T[:, None] * b3, h, lp)
+    v = np.gradient(pQ_f, h, axis=0)[:, :2]
+    rr = F[:, :2] + Tb
+    v_raw = v
+    if DRAG_HIGHPASS_HZ > 0.0:
+        rr, v = _highpass(rr, h, DRAG_HIGHPASS_HZ), _highpass(v, h, DRAG_HIGHPASS_HZ)
+    k0 = int(2.0 * WARMUP_S / h)
+    k1 = pQ.shape[0] - 2
+    if k1 - k0 < 100:
+        raise IdentifyError("too few samples for the body drag")
+    r = rr[k0:k1] - rr[k0:k1].mean(axis=0)
+    vv = v[k0:k1] - v[k0:k1].mean(axis=0)
+    num, den = float(np.sum(r * vv)), float(np.sum(vv * vv))
+    c = -num / den if den > 0 else 0.0
+    res = r + c * vv
+    ssr, sst = float(np.sum(res * res)), float(np.sum(r * r))
+    n = res.shape[0]
+    ct = 0.5 * (_corr_time(res[:, 0]) + _corr_time(res[:, 1]))
+    sig = math.sqrt(ssr / max(2 * n - 3, 1) * ct / den) if den > 0 else math.inf
+    speed = np.linalg.norm(v_raw[k0:k1], axis=1)
+    return DragFit(
+        drag_n_per_ms=c,
+        sigma=sig,
+        r2=1.0 - ssr / sst if sst > 0 else 0.0,
+        residual_rms=math.sqrt(ssr / (2 * n)),
+        speed_std=float(np.sqrt(np.mean(np.sum(v_raw[k0:k1] ** 2, axis=1)))),
+        speed_max=float(speed.max()),
+        samples=int(n),
+        tau_s=lag_s,
+    )
+
+
+@dataclass
 class IdentifyResult:
     """Everything ``companion identify`` found."""
 
@@ -221,6 +343,12 @@ class IdentifyResult:
     second: dict[str, AxisFit] = field(default_factory=dict)
     damping: dict[str, float] = field(default_factory=dict)
     sigma: dict[str, float] = field(default_factory=dict)
+    # The vehicle's linear body drag (fit_body_drag); ``body_drag_written``: good enough for the
+    # vehicle file (plant.rigid_body.body_drag). ``attitude_delay_written``: idem for the
+    # telemetry delay (False: its 1-sigma exceeds MAX_TELEMETRY_DELAY_SIGMA_S).
+    drag: DragFit | None = None
+    body_drag_written: bool = False
+    attitude_delay_written: bool = True
 
     def as_dict(self) -> dict:
         d = asdict(self)
@@ -664,6 +792,15 @@ def log_series(data: FlightLogData, where: str = "flight log") -> LogSeries:
     )
 
 
+def _head(s: LogSeries, n: int) -> LogSeries:
+    """The first ``n`` rows of ``s``."""
+    age = None if s.exposure_age is None else s.exposure_age[:n]
+    return LogSeries(
+        s.t[:n], s.h, s.sp_euler[:n], s.sp_thrust[:n], s.att_euler[:n], s.p_Q[:n], s.p_L[:n],
+        age, s.att_period,
+    )  # fmt: skip
+
+
 def identify_flight(
     data: FlightLogData,
     quad_mass: float,
@@ -675,9 +812,24 @@ def identify_flight(
 ) -> IdentifyResult:
     """All the fits of one flight log (see the module docstring); ``autopilot``: the autopilot's
     own log and the offset (s) of its boot clock from the flight log's ``t``."""
-    s = log_series(data, where)
+    s_all = log_series(data, where)
+    # The mission's legs (fast horizontal flight after the doublets) are for the body drag; the
+    # other fits see the flight before them, the hold with the doublets they were made for.
+    s = s_all
     h = s.h
     notes: list[str] = []
+    fast = np.flatnonzero(
+        np.linalg.norm(np.gradient(_lowpass(s_all.p_Q, h, 1.0), h, axis=0)[:, :2], axis=1)
+        > LEG_SPEED
+    )
+    fast = fast[fast > int(WARMUP_S / h)]
+    if fast.size and fast[0] * h - LEG_MARGIN_S >= MIN_FIT_S:
+        s = _head(s_all, int(fast[0] - LEG_MARGIN_S / h))
+        notes.append(
+            f"legs: from {s_all.t[fast[0]] - s_all.t[0]:.1f} s the vehicle flew faster than "
+            f"{LEG_SPEED:g} m/s: the body drag from the whole flight, the other fits from the "
+            f"first {s.t[-1] - s.t[0]:.1f} s"
+        )
     deg = math.degrees(1.0)
     for i, ax in enumerate(("roll", "pitch")):
         exc = float(np.std(s.sp_euler[:, i])) * deg
@@ -997,7 +1149,50 @@ def identify_flight(
             )
             inner[a] = (MAX_BANDWIDTH, d)
 
-    # 5. Cable length.
+    # 5. Body drag: the horizontal force balance (speed from the mission's legs).
+    drag: DragFit | None = None
+    drag_ok = False
+    try:
+        # Aligned by the model-free lag where it is clear (else as logged: px4-sih's estimator
+        # error biases that lag, -33 ms, while the unaligned balance came within 4 %).
+        drag = fit_body_drag(
+            s_all.p_Q, s_all.p_L, s_all.att_euler, h, quad_mass, load_mass, gravity,
+            lag_s=float(np.mean(lags)) if clear else 0.0,
+        )  # fmt: skip
+    except IdentifyError as exc:
+        notes.append(f"body drag: {exc}")
+    if drag is not None:
+        c, sg_c = drag.drag_n_per_ms, drag.sigma
+        tol = max(MAX_DRAG_REL_SIGMA * abs(c), MAX_DRAG_ABS_SIGMA)
+        if drag.speed_max < MIN_DRAG_SPEED:
+            notes.append(
+                f"body drag: the horizontal speed peaked at {drag.speed_max:.2f} m/s (need >= "
+                f"{MIN_DRAG_SPEED:g}: fly the identification mission's legs, docs/identify.md): "
+                f"{c:.3f} +- {sg_c:.3f} N/(m/s) reported, not written"
+            )
+        elif not sg_c <= tol:
+            notes.append(
+                f"body drag: {c:.3f} +- {sg_c:.3f} N/(m/s), 1-sigma above {tol:.3f}: reported, "
+                "not written"
+            )
+        elif c < 0.0:
+            notes.append(f"body drag: {c:.3f} N/(m/s) is negative: written as 0")
+            drag_ok = True
+        else:
+            drag_ok = True
+        if drag_ok:
+            sigma["body_drag"] = sg_c
+    att_sig = sigma.get("attitude_delay_s", 0.0)
+    att_ok = not att_sig > MAX_TELEMETRY_DELAY_SIGMA_S
+    if not att_ok:
+        notes.append(
+            f"delays: the attitude telemetry delay {1e3 * att_delay:.1f} +- {1e3 * att_sig:.1f} "
+            f"ms is not determined (1-sigma above {1e3 * MAX_TELEMETRY_DELAY_SIGMA_S:.0f} ms: the "
+            "estimator's error on the reported attitude): reported, not written (the "
+            "configuration's plant.delays.attitude_delay_s stands)"
+        )
+
+    # 6. Cable length.
     L = np.linalg.norm(s.p_L - s.p_Q, axis=1)
     p5, p50, p95 = np.percentile(L, [5, 50, 95])
     return IdentifyResult(
@@ -1022,6 +1217,9 @@ def identify_flight(
         cable_spread_m=float(0.5 * (p95 - p5)),
         cable_samples=int(L.size),
         notes=notes,
+        drag=drag,
+        body_drag_written=drag_ok,
+        attitude_delay_written=att_ok,
     )
 
 
