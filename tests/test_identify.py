@@ -623,6 +623,7 @@ def test_identify_recovers_the_body_drag_and_design_reads_it(tmp_path: Path, nam
     v = true.vehicle
     res = identify_flight(read_flightlog(log), v.quad_mass, v.load_mass, v.gravity)
     assert res.drag is not None and res.body_drag_written, res.notes
+    print(f"{name}: true {c_true}: {res.drag.line()}")
     assert res.drag.drag_n_per_ms == pytest.approx(c_true, rel=0.10), res.drag.line()
     assert res.drag.speed_max > 1.0  # the legs, not the doublets' drift
     assert abs(res.drag.drag_n_per_ms - c_true) < 4 * res.drag.sigma + 0.02 * c_true
