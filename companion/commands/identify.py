@@ -1,8 +1,7 @@
 """``companion identify LOG --out VEHICLE.yaml``: the vehicle's inner loop, hover throttle, delays,
 cable length and body drag fitted from a flight log (companion/sim/identify.py), written as a
 vehicle file that ``sim``, ``montecarlo``, ``tune``, ``vehicle``, ``demo`` (``--vehicle FILE``) and
-``design``
-load. Fly the identification mission first (``mission.identify`` / ``--scenario identify``;
+``design`` load. Fly the identification mission first (``mission.identify`` / ``--scenario identify``;
 docs/identify.md).
 """
 

@@ -604,7 +604,7 @@ class Runtime:
 
         # Everything below is bookkeeping, after the set point has left.
         if new_frame and est is not None and est.seq == frame.seq:
-            self._t_exposure = frame.t_exposure
+            self._t_exposure = getattr(frame, "t_exposure", None)
         if est is not None:
             rec.seq = est.seq
             rec.mocap_age = now - est.t

@@ -1,8 +1,8 @@
 # The identification mission (issue 16, item 3; docs/identify.md): hold the load 1 m up while
 # roll, pitch, yaw and thrust doublets (4 deg, 8 % of the thrust, 0.6 s each, 1.4 s apart, six
 # rounds, 48 s) are added to the set point after the controller. Six, not three: under px4-sih's
-# IMU noise three rounds left roll's delay at 80 +- 29 ms (pitch 57 +- 12), six give 62 +- 12
-# (pitch 61 +- 11), and the design from them meets the circle (docs/bringup.md). Fly it with the quad baseline and
+# IMU noise three rounds left roll's delay at 80 +- 29 ms (pitch 57 +- 12), six give 63 +- 13
+# (pitch 60 +- 11), and the design from them meets the circle (docs/bringup.md). Fly it with the quad baseline and
 # write the flight log that companion identify reads:
 #   companion sim --config px4_mocap --vehicle-preset px4-sih --controller quad \
 #     --scenario identify --flight-log ident.csv
