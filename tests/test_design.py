@@ -18,6 +18,7 @@ from companion.design.inner import fit_second_order_delay, second_order_step
 from companion.design.linear import margins
 from companion.design.optimize import robust_set
 from companion.design.profile import DesignError, apply_sections, design_profile
+from companion.runtime.preflight import HOVER_SHARE_MAX
 
 LONG = ["vehicle.cable_length=1.0", "plant.cable_length=1.0", "plant.delays.mocap_latency_s=0.01"]
 
@@ -146,8 +147,20 @@ def test_designed_profile_carries_the_thrust_gain_observer_per_autopilot() -> No
 
     px4 = load_config("px4_mocap", [], vehicle_preset="px4-sih").config
     ap = load_config("ardupilot_mocap", [], vehicle_preset="ardupilot-quad").config
-    assert thrust_gain_section(px4)["observer_feedback"] == "no-boost"
+    # Behind PX4: the feedback in the vehicle's newtons too, b_hat's floor at the preflight's
+    # hover share and its learning gate 5 % below the thrust limit (docs/design.md "Monte Carlo").
+    assert thrust_gain_section(px4) == {
+        "enabled": True,
+        "method": "observer",
+        "scale_loop4": True,
+        "observer_feedback": "full",
+        "observer_headroom": 0.15,
+        "observer_gate_headroom": 0.05,
+    }
+    tg = apply_sections(px4, {"controller": {"thrust_gain": thrust_gain_section(px4)}})
+    assert tg.controller.thrust_gain.observer_headroom == pytest.approx(1.0 / HOVER_SHARE_MAX - 1)
     assert thrust_gain_section(ap)["observer_feedback"] == "full"
+    assert "observer_headroom" not in thrust_gain_section(ap)  # ArduPilot's: the defaults
     # An identified inner loop: the firmware is the MAVLink link's.
     ident = px4.model_copy(deep=True)
     ident.plant.inner_loop = "identified"  # type: ignore[assignment]
@@ -305,3 +318,30 @@ def test_designed_profile_hovers_a_long_cable_within_the_grid_bound() -> None:
     full.controller.reference_jerk_ff_max = 20.0
     assert fly(full, "hover")["rmse_steady_m"] > max(0.06, clamped + 0.02)
     assert any("quad baseline" in x for x in r.header)
+
+
+def test_designed_px4_profile_flies_a_heavy_weak_thrust_monte_carlo_draw() -> None:
+    # Run 41 of tools/design_montecarlo.py on px4-sih (quad mass x1.11, thrust x0.78, load x0.85,
+    # cable x1.19: 85 % of limits.thrust_max to hover, a draw the preflight accepts) failed the
+    # circle at 0.23 m with the old thrust-gain section (no-boost, b_hat gated at 17 / 1.2 N,
+    # floor 0.73): b_hat held near 1 and the feedback at the true 0.71 of the designed gain.
+    from dataclasses import asdict
+
+    from companion.design.check import ENGAGE_BLEND_S
+    from companion.sim.montecarlo import draw_sample, run_one
+    from companion.sim.scenarios import with_scenario
+
+    cfg = load_config("px4_mocap", ["plant.delays.mocap_latency_s=0.01"], vehicle_preset="px4-sih")
+    r = design_profile(cfg.config, check=False)
+    designed = with_scenario(apply_sections(cfg.config, r.sections), "mission-circle")
+    designed.sim.engage_blend_s = ENGAGE_BLEND_S
+    old = designed.model_copy(deep=True)
+    old.controller.thrust_gain.observer_feedback = "no-boost"
+    old.controller.thrust_gain.observer_headroom = 0.2
+    old.controller.thrust_gain.observer_gate_headroom = None
+    s = asdict(draw_sample(41))
+    new_run = run_one((designed.model_dump(), s, 0.2))
+    old_run = run_one((old.model_dump(), s, 0.2))
+    assert 0.8 < new_run["hover_share"] < 0.87 and not new_run["infeasible"]
+    assert old_run["failed"] and old_run["rmse_steady_m"] > 0.2
+    assert not new_run["failed"] and new_run["rmse_steady_m"] < 0.12

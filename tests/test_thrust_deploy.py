@@ -162,3 +162,38 @@ def test_defaults_keep_todays_behaviour_and_batched_names_the_observer() -> None
     assert not off.controller.thrust_gain.enabled
     c = make_controller(off)
     assert c.tgo is None and c.thrust_gain == 1.0  # type: ignore[attr-defined]
+
+
+def test_gate_headroom_lets_b_hat_learn_a_vehicle_near_its_floor() -> None:
+    # A vehicle hovering at 15 N of a 17 N limit (88 %, the preflight's bound): with the default
+    # gate (17 / 1.2 = 14.2 N) b_hat never learns there; with observer_gate_headroom 0.05 (16.2
+    # N) it does, down to the floor observer_headroom 0.15 sets (10 x 1.15 / 17).
+    r, h, d = (0.0, 0.0, -9.81), 0.01, (0.0, 0.0, 3.0)  # the DO: less thrust than modelled
+    old = ThrustGainObserver(
+        ThrustGainConfig(enabled=True, method="observer"), 9.81, hover_thrust=10.0, thrust_max=17.0
+    )
+    assert old.t_gate == pytest.approx(17.0 / 1.2)
+    assert old.transfer(d, r, h, thrust=15.0) == 0.0
+    cfg = ThrustGainConfig(
+        enabled=True, method="observer", observer_headroom=0.15, observer_gate_headroom=0.05
+    )
+    new = ThrustGainObserver(cfg, 9.81, hover_thrust=10.0, thrust_max=17.0)
+    assert new.t_gate == pytest.approx(17.0 / 1.05)
+    assert new.lo == pytest.approx(10.0 * 1.15 / 17.0)
+    assert new.transfer(d, r, h, thrust=15.0) < 0.0
+    assert new.transfer(d, r, h, thrust=16.5) == 0.0  # still gated in the top 5 %
+    for _ in range(100000):
+        new.transfer(d, r, h, thrust=15.0)
+    assert new.b == pytest.approx(new.lo)
+
+
+def test_gate_headroom_above_the_floor_headroom_is_refused() -> None:
+    with pytest.raises(ConfigError, match="observer_gate_headroom: 0.3 is above observer_headroom"):
+        load_config(
+            "px4_mocap",
+            [*ON, "controller.thrust_gain.observer_gate_headroom=0.3"],
+            vehicle_preset="px4-sih",
+        )
+    # null (the default) is observer_headroom: the gate of before.
+    cfg = load_config("px4_mocap", ON, vehicle_preset="px4-sih").config
+    assert cfg.controller.thrust_gain.observer_gate_headroom is None

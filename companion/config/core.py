@@ -168,6 +168,16 @@ class ThrustGainConfig(Strict):
         description="observer: b_hat >= m_A0 g (1 + this) / limits.thrust_max (hover thrust "
         "headroom below the limit)",
     )
+    # None: the learning gate is at limits.thrust_max / (1 + observer_headroom), as before this
+    # key. A smaller value lets b_hat learn a vehicle that hovers close to observer_headroom's
+    # floor (its circle's thrust rises above the hover by a few per cent).
+    observer_gate_headroom: float | None = Field(
+        None,
+        ge=0,
+        le=1.0,
+        description="observer: no learning while the thrust command is above "
+        "limits.thrust_max / (1 + this); null = observer_headroom",
+    )
     # 'full': loop 2 entirely in the vehicle's newtons (m_A0 / b_hat); 'no-boost': with
     # b_hat < 1 only gravity, feed-forward and the disturbance are, the feedback stays at m_A0
     # (weaker rotors also give a slower attitude loop: the outer loops must not speed up).
@@ -177,6 +187,19 @@ class ThrustGainConfig(Strict):
         description="observer: b_hat starts at the thrust model's hover throttle over the "
         "autopilot's own hover throttle at engagement (1 when unknown)",
     )
+
+    @model_validator(mode="after")
+    def _gate_above_floor(self) -> ThrustGainConfig:
+        # A gate below b_hat's floor would stop the learning before b_hat can reach the floor.
+        g = self.observer_gate_headroom
+        if g is not None and g > self.observer_headroom:
+            raise ValueError(
+                f"controller.thrust_gain.observer_gate_headroom: {g} is above observer_headroom "
+                f"{self.observer_headroom}: the learning would stop (thrust above thrust_max / "
+                f"(1 + {g})) before b_hat reaches its floor (a hover at thrust_max / "
+                f"(1 + {self.observer_headroom})); use at most {self.observer_headroom}"
+            )
+        return self
 
 
 class ControllerConfig(Strict):

@@ -214,7 +214,8 @@ class ThrustGainObserver:
     What ``b_hat`` cannot tell apart at constant thrust: a steady vertical force (it is taken as
     a gain, as the calibrate method does). Gated: no update while ``|r_z| < min_accel g``, beyond
     ``max_tilt_deg``, while the DO is held (saturation) or while the thrust command is above
-    ``thrust_max / (1 + observer_headroom)``. Pure, plain floats.
+    ``thrust_max / (1 + observer_gate_headroom)`` (``observer_headroom`` when that is null).
+    Pure, plain floats.
     """
 
     __slots__ = ("b", "k", "rate", "lo", "hi", "lim", "cos2", "t_gate")
@@ -233,9 +234,13 @@ class ThrustGainObserver:
         # DO's clamp, instead of b_hat chasing the actuators into saturation.
         b_lo = hover_thrust * (1.0 + cfg.observer_headroom) / thrust_max
         self.lo, self.hi = max(cfg.b_min, b_lo), cfg.b_max
-        # Nor does it learn while the thrust command is in that top band: near full throttle the
-        # autopilot's mixer gives up collective for attitude (a thrust deficit that is not a gain).
-        self.t_gate = thrust_max / (1.0 + cfg.observer_headroom)
+        # Nor does it learn while the thrust command is in the top band (observer_gate_headroom,
+        # default observer_headroom): near full throttle the autopilot's mixer gives up
+        # collective for attitude (a thrust deficit that is not a gain).
+        gate = cfg.observer_headroom if cfg.observer_gate_headroom is None else (
+            cfg.observer_gate_headroom
+        )
+        self.t_gate = thrust_max / (1.0 + gate)
         self.lim = cfg.min_accel * g
         c = math.cos(math.radians(cfg.max_tilt_deg))
         self.cos2 = c * c

@@ -137,15 +137,43 @@ def autopilot_of(cfg: Config) -> str:
     return il if il in ("px4", "ardupilot") else cfg.mavlink.autopilot
 
 
+# Behind PX4 (thrust_gain_section): b_hat's floor at the hover share the preflight still accepts
+# (THRUST_HEADROOM, companion.runtime.preflight.HOVER_SHARE_MAX), and its learning gate that far
+# above it again less PX4_GATE_HEADROOM: a vehicle hovering at the floor flies the circle
+# 1-5 % above its hover thrust, and learns there.
+PX4_OBSERVER_HEADROOM = THRUST_HEADROOM - 1.0
+PX4_GATE_HEADROOM = 0.05
+
+
 def thrust_gain_section(cfg: Config) -> dict[str, Any]:
     """``controller.thrust_gain`` of a designed profile: the observer estimate, loop 4 scaled by
-    it; on ArduPilot applied to the feedback too (``full``), on PX4 only where it does not speed
-    the outer loops past the attitude loop (``no-boost``: weaker rotors also slow PX4's loop)."""
+    it, applied to the feedback too (``full``: the loop gain ``b m_A0 / m_A`` the gains were
+    designed for is restored, the weaker rotors' slower attitude loop is the robust set's
+    inner-loop bandwidth at -30 %).
+
+    Behind PX4, whose hover throttle the companion cannot read (MPC_THR_HOVER is the user's, not
+    the hover-thrust estimator's: ``b_hat`` starts at 1 and learns the whole thrust error in
+    flight), ``b_hat`` may also fall to the preflight's bound (:data:`PX4_OBSERVER_HEADROOM`) and
+    learns up to :data:`PX4_GATE_HEADROOM` below ``limits.thrust_max``. Measured on px4-sih's
+    mission-circle draws of the Monte Carlo needing 82-87 % of the limit to hover (thrust gain
+    0.70-0.74): 0.23-0.31 m with ``no-boost`` and the default headroom 0.2 (``b_hat`` held near
+    1 by the gate, or the feedback at 0.7 of the designed gain), 0.07-0.08 m with these
+    (docs/design.md "Monte Carlo"). The ArduPilot profiles keep the defaults (their Monte Carlo
+    had no failure among feasible draws)."""
+    if autopilot_of(cfg) == "ardupilot":
+        return {
+            "enabled": True,
+            "method": "observer",
+            "scale_loop4": True,
+            "observer_feedback": "full",
+        }
     return {
         "enabled": True,
         "method": "observer",
         "scale_loop4": True,
-        "observer_feedback": "full" if autopilot_of(cfg) == "ardupilot" else "no-boost",
+        "observer_feedback": "full",
+        "observer_headroom": _r(PX4_OBSERVER_HEADROOM),
+        "observer_gate_headroom": PX4_GATE_HEADROOM,
     }
 
 
