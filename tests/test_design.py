@@ -335,13 +335,13 @@ def test_designed_px4_profile_flies_a_heavy_weak_thrust_monte_carlo_draw() -> No
     r = design_profile(cfg.config, check=False)
     designed = with_scenario(apply_sections(cfg.config, r.sections), "mission-circle")
     designed.sim.engage_blend_s = ENGAGE_BLEND_S
-    old = designed.model_copy(deep=True)
-    old.controller.thrust_gain.observer_feedback = "no-boost"
-    old.controller.thrust_gain.observer_headroom = 0.2
-    old.controller.thrust_gain.observer_gate_headroom = None
+    old = designed.model_dump()
+    tg = old["controller"]["thrust_gain"]
+    tg.update(observer_feedback="no-boost", observer_headroom=0.2)
+    tg.pop("observer_gate_headroom", None)
     s = asdict(draw_sample(41))
     new_run = run_one((designed.model_dump(), s, 0.2))
-    old_run = run_one((old.model_dump(), s, 0.2))
+    old_run = run_one((old, s, 0.2))
     assert 0.8 < new_run["hover_share"] < 0.87 and not new_run["infeasible"]
     assert old_run["failed"] and old_run["rmse_steady_m"] > 0.2
     assert not new_run["failed"] and new_run["rmse_steady_m"] < 0.12

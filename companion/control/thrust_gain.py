@@ -237,8 +237,10 @@ class ThrustGainObserver:
         # Nor does it learn while the thrust command is in the top band (observer_gate_headroom,
         # default observer_headroom): near full throttle the autopilot's mixer gives up
         # collective for attitude (a thrust deficit that is not a gain).
-        gate = cfg.observer_headroom if cfg.observer_gate_headroom is None else (
-            cfg.observer_gate_headroom
+        gate = (
+            cfg.observer_headroom
+            if cfg.observer_gate_headroom is None
+            else (cfg.observer_gate_headroom)
         )
         self.t_gate = thrust_max / (1.0 + gate)
         self.lim = cfg.min_accel * g

@@ -240,7 +240,64 @@ def design_profile(cfg: Config, seed: int = 0, check: bool = True) -> Designed:
         + (", per attempt, the best kept: " if len(tried) > 1 else ": ")
         + "; ".join(tried)
     )
+    _check_preview(cfg, out)
     return out
+
+
+# When the linear model's best preview is pinned at its cap (optimize.loop_lag: beyond it the
+# model leans on what it does not have), the preview is chosen by flying the circle at these
+# fractions of the cap too (and the model's own): px4-sih 1.0 m / 0.05 at the cap (0.267 s)
+# flew 0.106 m, at 0.15-0.20 s 0.062-0.076 m; 1.5 m / 0.05 0.101 m at the cap, 0.056 m at half.
+PREVIEW_CHECK_FRACTIONS = (0.75, 0.5)
+PREVIEW_AT_CAP = 1e-3  # s: a model preview this close to the cap is pinned there
+
+
+def _check_preview(cfg: Config, out: Designed) -> None:
+    """The nonlinear check of the preview (:data:`PREVIEW_CHECK_FRACTIONS`), in place: only when
+    the model's choice is at the cap. Each candidate flies ``mission-circle`` and hover; the
+    smallest circle RMSE wins among those whose hover is at most the kept design's hover check
+    plus :data:`HOVER_VS_QUAD_M` (and not diverged). A feed-forward: the margins are the same."""
+    from dataclasses import replace
+
+    from .check import fly
+    from .linear import circle_error
+    from .optimize import loop_lag
+
+    perf = performance_plant(cfg, out.nominal)
+    cap = loop_lag(perf)
+    if out.preview_s < cap - PREVIEW_AT_CAP or out.hover_check is None:
+        return
+    h0 = out.hover_check
+    base = apply_sections(cfg, out.sections)
+    c0 = fly(base, "mission-circle")
+    e0 = math.inf if c0["diverged"] else c0["rmse_steady_m"]
+    best = (e0, out.preview_s, h0)
+    h_ok = (math.inf if h0["diverged"] else h0["rmse_steady_m"]) + HOVER_VS_QUAD_M
+    tried = [f"{out.preview_s:.3f} s: circle {e0:.3f} m"]
+    for f in PREVIEW_CHECK_FRACTIONS:
+        tau = _r(f * cap)
+        c = base.model_copy(deep=True)
+        c.controller.reference_preview_s = tau
+        fc, fh = fly(c, "mission-circle"), fly(c, "hover")
+        e = math.inf if fc["diverged"] else fc["rmse_steady_m"]
+        eh = math.inf if fh["diverged"] else fh["rmse_steady_m"]
+        tried.append(f"{tau:.3f} s: circle {e:.3f} m, hover {eh:.3f} m")
+        if eh <= h_ok and e < best[0]:
+            best = (e, tau, fh)
+    _, tau, hov = best
+    out.header.append(
+        f"Preview check (the model's {out.preview_s:.3f} s is at its cap, the loop's lag "
+        f"{cap:.3f} s; mission-circle flown, hover at most {h_ok:.3f} m): "
+        + "; ".join(tried)
+        + f"; kept {tau:.3f} s"
+    )
+    if tau != out.preview_s:
+        out.sections["controller"]["reference_preview_s"] = tau
+        out.preview_s = tau
+        out.circle_error_preview_per_m = circle_error(
+            out.design.gains, replace(perf, preview_s=tau), OMEGA_PERF
+        )
+        out.hover_check = hov
 
 
 def _design_once(cfg: Config, seed: int, required: Margins) -> Designed:
