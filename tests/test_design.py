@@ -345,3 +345,42 @@ def test_designed_px4_profile_flies_a_heavy_weak_thrust_monte_carlo_draw() -> No
     assert 0.8 < new_run["hover_share"] < 0.87 and not new_run["infeasible"]
     assert old_run["failed"] and old_run["rmse_steady_m"] > 0.2
     assert not new_run["failed"] and new_run["rmse_steady_m"] < 0.12
+
+
+def test_preview_pinned_at_the_cap_is_chosen_by_the_circle_flown() -> None:
+    # px4-sih with 0.05 kg on 1.5 m: the linear model's best preview is the loop-lag cap (0.267
+    # s), which flew mission-circle at 0.101 m (the grid's bound is 0.10 m); the preview check
+    # flies 0.75 and 0.5 x the cap too and keeps the best circle (0.134 s: 0.056 m).
+    from companion.design.optimize import loop_lag
+    from companion.design.profile import performance_plant
+
+    sets = [
+        "vehicle.cable_length=1.5",
+        "plant.cable_length=1.5",
+        "vehicle.load_mass=0.05",
+        "plant.load_mass=0.05",
+        "plant.delays.mocap_latency_s=0.01",
+    ]
+    cfg = load_config("px4_mocap", sets, vehicle_preset="px4-sih").config
+    r = design_profile(cfg)
+    cap = loop_lag(performance_plant(cfg, r.nominal))
+    tau = r.sections["controller"]["reference_preview_s"]
+    assert tau == r.preview_s < cap - 0.05
+    assert any(x.startswith("Preview check") and f"kept {tau:.3f} s" in x for x in r.header)
+    designed = apply_sections(cfg, r.sections)
+    circle = fly(designed, "mission-circle")
+    assert not circle["diverged"] and circle["rmse_steady_m"] <= 0.08
+    assert r.hover_check is not None and r.hover_check["rmse_steady_m"] <= 0.04
+
+
+def test_preview_below_the_cap_is_the_models() -> None:
+    # ardupilot-quad at its preset point: the model's preview (0.088 s) is well below the cap
+    # (0.184 s): the check flies nothing and changes nothing.
+    from companion.design.profile import _check_preview
+
+    cfg = load_config("ardupilot_mocap", [], vehicle_preset="ardupilot-quad").config
+    r = design_profile(cfg, check=False)
+    before, header = dict(r.sections["controller"]), list(r.header)
+    r.hover_check = {"rmse_steady_m": 0.01, "diverged": False}
+    _check_preview(cfg, r)
+    assert r.sections["controller"] == before and r.header == header
