@@ -250,28 +250,8 @@ class ControllerConfig(Strict):
     # reference velocity in the observers' known force, so they learn only its error and it is
     # not compensated twice. A function of the reference only: at rest nothing changes. 0 = off.
     drag_ff: float = Field(0.0, ge=0.0, le=20.0, description="N/(m/s)")
-    # The drag feed-forward's own gain, learnt (control/proposed.py): the thrust-gain estimate
-    # b_hat cannot tell a light vehicle from strong rotors, and the drag (a force) needs the
-    # latter only. kappa_hat scales drag_ff / b_hat and takes the v-DO's share along the
-    # reference velocity with this time constant while the reference moves faster than
-    # drag_ff_adapt_min_speed; within [1 / drag_ff_adapt_max_ratio, drag_ff_adapt_max_ratio].
-    drag_ff_adapt_tau: float = Field(
-        0.0, ge=0.0, description="s; 0 = off (drag_ff / b_hat as fed forward)"
-    )
-    drag_ff_adapt_min_speed: float = Field(0.3, gt=0.0, description="m/s")
-    drag_ff_adapt_max_ratio: float = Field(2.0, ge=1.0, le=10.0)
     prefilter: PrefilterConfig = PrefilterConfig()
     thrust_gain: ThrustGainConfig = ThrustGainConfig()
-
-    @model_validator(mode="after")
-    def _drag_adapt_needs_drag(self) -> ControllerConfig:
-        if self.drag_ff_adapt_tau > 0.0 and self.drag_ff <= 0.0:
-            raise ValueError(
-                f"controller.drag_ff_adapt_tau: {self.drag_ff_adapt_tau} s learns the gain of "
-                "the drag feed-forward, but controller.drag_ff is 0 (nothing fed forward): set "
-                "drag_ff > 0 or drag_ff_adapt_tau to 0"
-            )
-        return self
 
     @model_validator(mode="after")
     def _thrust_gain_source(self) -> ControllerConfig:

@@ -151,11 +151,6 @@ class CompositeBackstepping:
         self.jff = c.reference_jerk_ff
         self.jff_max = c.reference_jerk_ff_max
         self.drag_ff = c.drag_ff
-        self.kd_k = 1.0 / c.drag_ff_adapt_tau if c.drag_ff_adapt_tau > 0.0 else 0.0
-        self.kd_v2 = c.drag_ff_adapt_min_speed**2
-        self.kd_hi = c.drag_ff_adapt_max_ratio
-        if not hasattr(self, "kappa"):
-            self.kappa = 1.0
         if hasattr(self, "do_F"):
             for do, clamp in (
                 (self.do_F, c.observer.max_force / self.m_A0),
@@ -245,7 +240,6 @@ class CompositeBackstepping:
             self._seeded = False
         if self.tgo is not None:
             self.tgo.reset(self.b_engage if self.tgo_hover else 1.0)
-        self.kappa = 1.0
         _, _, F_t, q_t = self._targets(state.p_L, state.v_L, ref)
         self.F_tf = F_t
         self.ff_f = (0.0, 0.0, 0.0)
@@ -368,7 +362,7 @@ class CompositeBackstepping:
         Fy = par * qy + (qz * sx - qx * sz)
         Fz = par * qz + (qx * sy - qy * sx)
 
-        cdr = self.drag_ff * self.kappa  # kappa_hat: 1 unless drag_ff_adapt_tau
+        cdr = self.drag_ff
         vf_d = ref.v if ref.v_ff is None else ref.v_ff
         if cdr > 0.0:  # the body drag at the reference velocity, on the vehicle (newtons / b)
             vf = vf_d
@@ -433,9 +427,6 @@ class CompositeBackstepping:
                 if pf is not None:
                     pf.set_input(u)
 
-        if self.kd_k > 0.0 and self.observers and not self.pf_d and not self.hold:
-            self._adapt_drag(ref.v, vf_d, dt)
-
         # Propagate the filter states to the next sample.
         self.q_d = _rotate(qd, (wdx, wdy, wdz), dt)
         self.omega_Ld = (wld[0] + dt * dwx, wld[1] + dt * dwy, wld[2] + dt * dwz)
@@ -452,26 +443,6 @@ class CompositeBackstepping:
             dist_M=dM,
             saturated=sat,
         )
-
-    def _adapt_drag(self, vd: Vec3, vf: Vec3, h: float) -> None:
-        """``controller.drag_ff_adapt_tau``: the v-DO's estimate along the reference velocity
-        ``v_d`` is the drag feed-forward's error, ``d.v_d ~ |v_d|^2 (kappa drag_ff / m_A0 -
-        c / m_A)`` (the observers' model holds the feed-forward and the drag it is for, so it
-        sees the true difference); the share ``h / tau`` of it moves into ``kappa_hat``, and the
-        acceleration the larger feed-forward will give (along ``vf``, the velocity it is fed
-        at) into the DO's state, as ThrustGainObserver.transfer does vertically, so it is not
-        compensated twice."""
-        v2 = vd[0] * vd[0] + vd[1] * vd[1] + vd[2] * vd[2]
-        if v2 < self.kd_v2:
-            return
-        d = self.do_F.d_out
-        c0 = self.drag_ff / self.m_A0
-        dk = -self.kd_k * h * (d[0] * vd[0] + d[1] * vd[1] + d[2] * vd[2]) / (c0 * v2)
-        if not math.isfinite(dk):
-            return
-        k = min(max(self.kappa + dk, 1.0 / self.kd_hi), self.kd_hi)
-        dk, self.kappa = k - self.kappa, k
-        self.do_F.shift((-dk * c0 * vf[0], -dk * c0 * vf[1], -dk * c0 * vf[2]))
 
     @property
     def thrust_gain(self) -> float:
