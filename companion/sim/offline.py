@@ -231,150 +231,180 @@ def sim_cycle_record(
     return rec
 
 
-def simulate(
-    cfg: Config,
-    seed: int | None = None,
-    controller: Controller | None = None,
-    flightlog: FlightLog | None = None,
-    monitor: Callable[[float, SlungState, ControlCommand], None] | None = None,
-) -> SimResult:
-    """One closed-loop run of ``cfg.scenario``; ``controller`` overrides the configured one.
-    ``flightlog``: every control cycle is also written as a flight-log row (the format of
-    ``companion run``, runtime/flightlog.py), which ``companion identify`` reads.
-    ``scenario.identify`` adds its doublets to the rigid body's set points.
-    ``monitor`` sees each cycle's state and command (companion.sim.abort_checks.AbortMonitor)."""
-    sc, plant_cfg = cfg.scenario, cfg.plant
-    h = 1.0 / cfg.sim.control_rate
-    n_steps = int(round(sc.duration / h))
-    rng = random.Random(cfg.sim.seed if seed is None else seed)
-    sig_p, sig_v = sc.noise.sigma_p, sc.noise.sigma_v
+class ClosedLoop:
+    """One run of :func:`simulate`, a control cycle at a time: :meth:`control` (measure, control,
+    set point), :meth:`advance` (the airframe over one control period, with the delay lines'
+    captures) and :meth:`check` (divergence). The batched rigid-body engine
+    (companion/sim/batched_lockstep.py) runs many of these with the airframes stepped together
+    in its compiled kernel: :meth:`targets` and :meth:`capture_due` / :meth:`capture` let it
+    replace :meth:`advance` with the same operations."""
 
-    ref = make_reference(sc.reference)
-    # The paper plant is flown with the controller's newtons directly (the paper's tables); the
-    # rigid body through the set-point path a real autopilot gets: attitude quaternion and
-    # normalised thrust from the thrust model, then the autopilot's inner loop and rotors.
-    airframe: Airframe | None = None
-    if plant_cfg.model == "rigid-body":
-        airframe = Airframe(
-            cfg,
-            personality=cfg.mavlink.autopilot,
-            disturbances=sc.disturbances,
-            truth_rate=cfg.sim.truth_rate,
-            seed=cfg.sim.seed if seed is None else seed,
-        )
-        plant = airframe.plant
-        # No configured hover throttle: the autopilot's parameter, as companion run reads it
-        # (MPC_THR_HOVER / MOT_THST_HOVER of the simulated vehicle, not the true hover point).
-        hov = cfg.sim_vehicle.hover_throttle if cfg.thrust_model.hover_throttle is None else None
-        if airframe.angle_boost and cfg.thrust_model.angle_boost == "refuse":
-            raise ValueError(
-                "plant.ardupilot.ATC_ANGLE_BOOST is 1 and thrust_model.angle_boost is refuse: "
-                "companion run would refuse this autopilot (set ATC_ANGLE_BOOST = 0)"
+    def __init__(
+        self,
+        cfg: Config,
+        seed: int | None = None,
+        controller: Controller | None = None,
+        flightlog: FlightLog | None = None,
+        monitor: Callable[[float, SlungState, ControlCommand], None] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        sc, plant_cfg = cfg.scenario, cfg.plant
+        self.h = h = 1.0 / cfg.sim.control_rate
+        self.n_steps = int(round(sc.duration / h))
+        self.rng = random.Random(cfg.sim.seed if seed is None else seed)
+        self.sig_p, self.sig_v = sc.noise.sigma_p, sc.noise.sigma_v
+        self.flightlog, self.monitor = flightlog, monitor
+
+        self.ref = ref = make_reference(sc.reference)
+        # The paper plant is flown with the controller's newtons directly (the paper's tables);
+        # the rigid body through the set-point path a real autopilot gets: attitude quaternion
+        # and normalised thrust from the thrust model, then the autopilot's inner loop and rotors.
+        self.airframe: Airframe | None = None
+        self.conv: SetpointConverter | None = None
+        if plant_cfg.model == "rigid-body":
+            airframe = self.airframe = Airframe(
+                cfg,
+                personality=cfg.mavlink.autopilot,
+                disturbances=sc.disturbances,
+                truth_rate=cfg.sim.truth_rate,
+                seed=cfg.sim.seed if seed is None else seed,
             )
-        # ArduPilot boosts by 1/cos of its measured tilt: compensated with the measured attitude.
-        conv = SetpointConverter(cfg, hover_throttle=hov, angle_boost=airframe.angle_boost)
-    else:
-        plant = SlungLoadPlant(
-            plant_cfg,
-            disturbances=sc.disturbances,
-            truth_rate=cfg.sim.truth_rate,
-            seed=cfg.sim.seed if seed is None else seed,
+            self.plant = airframe.plant
+            # No configured hover throttle: the autopilot's parameter, as companion run reads it
+            # (MPC_THR_HOVER / MOT_THST_HOVER of the simulated vehicle, not the true hover point).
+            hov = (
+                cfg.sim_vehicle.hover_throttle if cfg.thrust_model.hover_throttle is None else None
+            )
+            if airframe.angle_boost and cfg.thrust_model.angle_boost == "refuse":
+                raise ValueError(
+                    "plant.ardupilot.ATC_ANGLE_BOOST is 1 and thrust_model.angle_boost is refuse: "
+                    "companion run would refuse this autopilot (set ATC_ANGLE_BOOST = 0)"
+                )
+            # ArduPilot boosts by 1/cos of its measured tilt: compensated with the measured
+            # attitude.
+            self.conv = SetpointConverter(cfg, hover_throttle=hov, angle_boost=airframe.angle_boost)
+        else:
+            self.plant = SlungLoadPlant(
+                plant_cfg,
+                disturbances=sc.disturbances,
+                truth_rate=cfg.sim.truth_rate,
+                seed=cfg.sim.seed if seed is None else seed,
+            )
+        plant = self.plant
+        ic = sc.initial
+        p0 = ic.p_L if ic.p_L is not None else ref.sample(0.0).p
+        if self.airframe is not None:
+            self.airframe.reset(p0, ic.v_L, ic.q)
+        else:
+            plant.reset(p0, ic.v_L, ic.q)
+        self.ctrl = controller if controller is not None else make_controller(cfg)
+        engage = engaged(p0, ref, cfg.sim.engage_blend_s)
+        if engage is not None and cfg.mission.engage_from != "load":
+            # As companion run engages with mission.engage_from (the scenario's target stays put).
+            start, v0 = engage_start(cfg.mission.engage_from, p0, plant.p_Q, plant.v_Q)
+            engage = Blended(start, ref, cfg.sim.engage_blend_s, v0, cfg.mission.engage_coast_s)
+        self.engage = engage
+        self.flown = engage if engage is not None else ref  # what the controller tracks
+        self.tau_ff = cfg.controller.reference_preview_s
+
+        self.m_A0 = cfg.vehicle.quad_mass + cfg.vehicle.load_mass
+        self.m_Ql0 = cfg.vehicle.quad_mass * cfg.vehicle.cable_length
+        self.g = cfg.vehicle.gravity
+
+        self.cols: dict[str, list] = {k: [] for k in SimRecord.__dataclass_fields__}
+        self.t0 = time.perf_counter()
+        self.diverged = False
+        self.notes: list[str] = []
+        self.mocap = mocap = cfg.sim.measurement == "mocap"
+        self.estimator = Estimator(cfg) if mocap else None
+        self.sig_m = cfg.sim.mocap_noise_m
+        self.att_meas = plant.attitude() if mocap else (1.0, 0.0, 0.0, 0.0)
+        self.doublets = make_doublets(sc.identify) if self.airframe is not None else None
+
+        # plant.delays (module docstring): the delay lines and the autopilot's IMU noise.
+        dl = plant_cfg.delays
+        self.chunked = delays_active(dl)
+        self.imu = self.airframe.sensing if self.airframe is not None else None
+        if self.airframe is None and noise_active(dl):
+            self.imu = ImuSensing(dl, cfg.sim.seed if seed is None else seed)
+        # The controller's attitude is the autopilot's telemetry (delayed and/or noisy).
+        self.tel_on = telemetry_active(dl) or dl.attitude_noise_deg > 0.0
+        self.mocap_line: DelayLine | None = (
+            DelayLine(dl.mocap_latency_s, dl.mocap_rate_hz) if mocap_active(dl) else None
         )
-    ic = sc.initial
-    p0 = ic.p_L if ic.p_L is not None else ref.sample(0.0).p
-    if airframe is not None:
-        airframe.reset(p0, ic.v_L, ic.q)
-    else:
-        plant.reset(p0, ic.v_L, ic.q)
-    ctrl = controller if controller is not None else make_controller(cfg)
-    engage = engaged(p0, ref, cfg.sim.engage_blend_s)
-    if engage is not None and cfg.mission.engage_from != "load":
-        # As companion run engages with mission.engage_from (the scenario's target stays put).
-        start, v0 = engage_start(cfg.mission.engage_from, p0, plant.p_Q, plant.v_Q)
-        engage = Blended(start, ref, cfg.sim.engage_blend_s, v0, cfg.mission.engage_coast_s)
-    flown = engage if engage is not None else ref  # what the controller tracks
-    tau_ff = cfg.controller.reference_preview_s
+        self.tel_line: DelayLine | None = (
+            DelayLine(dl.attitude_delay_s, dl.attitude_rate_hz) if telemetry_active(dl) else None
+        )
+        self.sp_line: DelayLine | None = (
+            DelayLine(dl.setpoint_delay_s) if dl.setpoint_delay_s > 0 else None
+        )
+        self.n_sub = max(1, int(round(h * cfg.sim.truth_rate))) if self.chunked else 1
+        self.h_sub = h / self.n_sub
+        self.first_cmd: object = None
+        self.capture(0.0, True)
+        self.exposure = [0.0]  # capture time of the newest mocap frame the estimator has
 
-    m_A0 = cfg.vehicle.quad_mass + cfg.vehicle.load_mass
-    m_Ql0 = cfg.vehicle.quad_mass * cfg.vehicle.cable_length
-    g = cfg.vehicle.gravity
-
-    cols: dict[str, list] = {k: [] for k in SimRecord.__dataclass_fields__}
-    t0 = time.perf_counter()
-    diverged = False
-    notes: list[str] = []
-    mocap = cfg.sim.measurement == "mocap"
-    estimator = Estimator(cfg) if mocap else None
-    sig_m = cfg.sim.mocap_noise_m
-    att_meas = plant.attitude() if mocap else (1.0, 0.0, 0.0, 0.0)
-    doublets = make_doublets(sc.identify) if airframe is not None else None
-
-    # plant.delays (module docstring): the delay lines and the autopilot's IMU noise.
-    dl = plant_cfg.delays
-    chunked = delays_active(dl)
-    imu = airframe.sensing if airframe is not None else None
-    if airframe is None and noise_active(dl):
-        imu = ImuSensing(dl, cfg.sim.seed if seed is None else seed)
-    # The controller's attitude is the autopilot's telemetry (delayed and/or noisy).
-    tel_on = telemetry_active(dl) or dl.attitude_noise_deg > 0.0
-    mocap_line: DelayLine | None = (
-        DelayLine(dl.mocap_latency_s, dl.mocap_rate_hz) if mocap_active(dl) else None
-    )
-    tel_line: DelayLine | None = (
-        DelayLine(dl.attitude_delay_s, dl.attitude_rate_hz) if telemetry_active(dl) else None
-    )
-    sp_line: DelayLine | None = DelayLine(dl.setpoint_delay_s) if dl.setpoint_delay_s > 0 else None
-    n_sub = max(1, int(round(h * cfg.sim.truth_rate))) if chunked else 1
-    h_sub = h / n_sub
-    first_cmd: object = None
-
-    def att_estimate() -> tuple[float, float, float, float]:
-        qa = plant.attitude()
+    def att_estimate(self) -> tuple[float, float, float, float]:
+        qa = self.plant.attitude()
+        imu = self.imu
         return imu.estimate(qa) if imu is not None else qa
 
-    def capture(tc: float, cycle: bool) -> None:
+    def capture_due(self, tc: float, cycle: bool) -> bool:
+        """Whether :meth:`capture` at ``tc`` would offer anything to a line."""
+        ml, tl = self.mocap_line, self.tel_line
+        return (ml is not None and (cycle or ml.period is not None) and ml.due(tc)) or (
+            tl is not None and (cycle or tl.period is not None) and tl.due(tc)
+        )
+
+    def capture(self, tc: float, cycle: bool) -> None:
         """Offer the sources at ``tc`` (lines without a rate of their own: once per cycle)."""
+        mocap_line, tel_line, plant = self.mocap_line, self.tel_line, self.plant
         if mocap_line is not None and (cycle or mocap_line.period is not None):
             if mocap_line.due(tc):
-                if mocap:
+                if self.mocap:
                     mocap_line.offer(tc, (plant.p_Q, plant.p_L))
                 else:
                     p_ = plant
                     mocap_line.offer(tc, (p_.p_L, p_.v_L, p_.q, p_.omega, p_.p_Q, p_.v_Q))
         if tel_line is not None and (cycle or tel_line.period is not None) and tel_line.due(tc):
-            tel_line.offer(tc, att_estimate())
+            tel_line.offer(tc, self.att_estimate())
 
-    def apply(command: object, dt: float) -> None:
-        if airframe is not None:
-            airframe.step(command, dt)  # type: ignore[arg-type]
+    def apply(self, command: object, dt: float) -> None:
+        if self.airframe is not None:
+            self.airframe.step(command, dt)  # type: ignore[arg-type]
         else:
             c_dir, c_T = command  # type: ignore[misc]
-            plant.step(c_dir, c_T, dt)
-            if imu is not None:
-                imu.advance(dt)
+            self.plant.step(c_dir, c_T, dt)
+            if self.imu is not None:
+                self.imu.advance(dt)
 
-    capture(0.0, True)
-    exposure = [0.0]  # capture time of the newest mocap frame the estimator has
-    for k in range(n_steps):
+    def control(self, k: int) -> object | None:
+        """Control cycle ``k``: the command the airframe flies next, or None when the
+        controller gave up (the run has diverged)."""
+        cfg, plant, h, rng = self.cfg, self.plant, self.h, self.rng
+        estimator, mocap_line, tel_line = self.estimator, self.mocap_line, self.tel_line
+        mocap, tel_on = self.mocap, self.tel_on
         t = k * h
         if tel_line is not None:
-            att_meas = tel_line.get(t) or tel_line.oldest()
+            self.att_meas = tel_line.get(t) or tel_line.oldest()
         elif tel_on:
-            att_meas = att_estimate()
+            self.att_meas = self.att_estimate()
+        att_meas = self.att_meas
         pq_d = vq_d = None
         if estimator is not None:
             if mocap_line is not None:
                 st_m = _delayed_mocap_state(
-                    estimator, mocap_line, t, k, sig_m, rng, att_meas, exposure
+                    estimator, mocap_line, t, k, self.sig_m, rng, att_meas, self.exposure
                 )
             else:
-                st_m = _mocap_state(estimator, plant, t, k, sig_m, rng, att_meas)
+                st_m = _mocap_state(estimator, plant, t, k, self.sig_m, rng, att_meas)
             p_L, v_L, q, w = st_m.p_L, st_m.v_L, st_m.q, st_m.omega
         elif mocap_line is not None:
             p_L, v_L, q, w, pq_d, vq_d = mocap_line.get(t) or mocap_line.oldest()
         else:
             p_L, v_L = plant.p_L, plant.v_L
             q, w = plant.q, plant.omega
+        sig_p, sig_v = self.sig_p, self.sig_v
         if sig_p > 0.0 or sig_v > 0.0:
             gs = rng.gauss
             p_m = (p_L[0] + sig_p * gs(0, 1), p_L[1] + sig_p * gs(0, 1), p_L[2] + sig_p * gs(0, 1))
@@ -393,29 +423,33 @@ def simulate(
             vq = tuple(vq[i] + v_m[i] - v_L[i] for i in range(3))
         td = thrust_dir_of(att_meas) if estimator is not None or tel_on else plant.thrust_dir
         state = SlungState(t, p_m, v_m, q, w, pq, vq, td)
-        r_traj = ref.sample(t)
+        r_traj = self.ref.sample(t)
+        engage = self.engage
         r = engage.blend(t, r_traj) if engage is not None else r_traj
-        if tau_ff > 0.0:
-            r = previewed(flown, t, tau_ff, r)
+        if self.tau_ff > 0.0:
+            r = previewed(self.flown, t, self.tau_ff, r)
+        ctrl = self.ctrl
+        airframe = self.airframe
         if k == 0:
             engage_hover = getattr(ctrl, "set_engage_hover", None)
             if engage_hover is not None and airframe is not None:
                 # What companion run reads at start: the autopilot's hover parameter.
-                engage_hover(conv.map.hover_throttle, autopilot_hover_param(cfg, airframe))
+                engage_hover(self.conv.map.hover_throttle, autopilot_hover_param(cfg, airframe))  # type: ignore[union-attr]
             ctrl.reset(state, r)
         try:
             cmd = ctrl.step(state, r, h)
         except (FloatingPointError, ValueError, ZeroDivisionError) as exc:
-            diverged = True
-            notes.append(f"t={t:.2f}s: {exc}")
-            break
-        if monitor is not None:
-            monitor(t, state, cmd)
+            self.diverged = True
+            self.notes.append(f"t={t:.2f}s: {exc}")
+            return None
+        if self.monitor is not None:
+            self.monitor(t, state, cmd)
 
         # Truth of the lumped disturbances (observer frame), before the plant moves.
         if plant.slack:
             dF_true, dM_true = (math.nan,) * 3, (math.nan,) * 3
         else:
+            m_A0, m_Ql0 = self.m_A0, self.m_Ql0
             acc, wdot = plant.true_accels()
             Fa = plant.F
             rad = (
@@ -425,7 +459,7 @@ def simulate(
                 - m_Ql0 * (w[0] ** 2 + w[1] ** 2 + w[2] ** 2)
             )
             dF_true = tuple(m_A0 * acc[i] - rad * q[i] for i in range(3))
-            dF_true = (dF_true[0], dF_true[1], dF_true[2] - m_A0 * g)
+            dF_true = (dF_true[0], dF_true[1], dF_true[2] - m_A0 * self.g)
             qxF = (
                 q[1] * Fa[2] - q[2] * Fa[1],
                 q[2] * Fa[0] - q[0] * Fa[2],
@@ -433,6 +467,7 @@ def simulate(
             )
             dM_true = tuple(wdot[i] + qxF[i] / m_Ql0 for i in range(3))
 
+        cols = self.cols
         cols["t"].append(t)
         # Delayed measurements: score the true load (the measured one lags it).
         cols["p_L"].append(plant.p_L if mocap_line is not None else p_L)
@@ -453,15 +488,18 @@ def simulate(
         cols["q_d"].append(cmd.q_d)
         cols["saturated"].append(cmd.saturated)
 
+        flightlog = self.flightlog
         if airframe is not None:
+            conv = self.conv
+            assert conv is not None
             att = (
                 (att_meas if mocap or tel_on else plant.attitude())
                 if cfg.controller.project_thrust
                 else None
             )
             sp = conv.convert(cmd, att, t)
-            if doublets is not None:
-                sp = doublets.apply(t, sp)
+            if self.doublets is not None:
+                sp = self.doublets.apply(t, sp)
                 lo, hi = conv.map.lo, conv.map.hi  # the throttle limits the gate would keep
                 sp.thrust_norm = min(max(sp.thrust_norm, lo), hi)
             if flightlog is not None:
@@ -470,7 +508,7 @@ def simulate(
                 if mocap_line is None:
                     row.mocap_exposure_age = 0.0
                 elif estimator is not None:
-                    row.mocap_exposure_age = t - exposure[0]
+                    row.mocap_exposure_age = t - self.exposure[0]
                 flightlog.write(row)
             command: object = AttitudeTarget(sp.q, sp.thrust_norm, sp.body_rates)
             cols["q_sp"].append(sp.q)
@@ -482,51 +520,97 @@ def simulate(
             if flightlog is not None:
                 flightlog.write(sim_cycle_record(t, k, state, r_traj, cmd, None, None, plant))
             cols["q_sp"].append(cmd.attitude)
-        if not chunked:
-            apply(command, h)
-        else:
-            if sp_line is not None:
-                sp_line.offer(t, command)
-                if first_cmd is None:
-                    first_cmd = command  # what the autopilot flew before the first one arrives
-            for j in range(n_sub):
-                c_j = command
-                if sp_line is not None:
-                    c_j = sp_line.get(t + j * h_sub) or first_cmd
-                apply(c_j, h_sub)
-                last = j == n_sub - 1
-                capture((k + 1) * h if last else t + (j + 1) * h_sub, last)
-        if mocap:
-            att_meas = plant.attitude()  # what the next cycle knows: one period old
+        return command
+
+    def targets(self, k: int, command: object) -> list[object]:
+        """The command the airframe flies in each of cycle ``k``'s ``n_sub`` truth steps (the
+        set point reaches it ``setpoint_delay_s`` after it is sent)."""
+        sp_line = self.sp_line
+        if sp_line is None:
+            return [command] * self.n_sub
+        sp_line.offer(k * self.h, command)
+        if self.first_cmd is None:
+            self.first_cmd = command  # what the autopilot flew before the first one arrives
+        t, h_sub = k * self.h, self.h_sub
+        return [sp_line.get(t + j * h_sub) or self.first_cmd for j in range(self.n_sub)]
+
+    def sub_time(self, k: int, j: int) -> tuple[float, bool]:
+        """The time after truth step ``j`` of cycle ``k``, and whether it ends the cycle."""
+        last = j == self.n_sub - 1
+        return ((k + 1) * self.h if last else k * self.h + (j + 1) * self.h_sub), last
+
+    def advance(self, k: int, command: object) -> None:
+        """Fly ``command`` over control period ``k`` (the delay lines fed at the truth rate)."""
+        if not self.chunked:
+            self.apply(command, self.h)
+            return
+        for j, c_j in enumerate(self.targets(k, command)):
+            self.apply(c_j, self.h_sub)
+            self.capture(*self.sub_time(k, j))
+
+    def check(self, k: int) -> bool:
+        """After period ``k``: False when the run stops here (diverged)."""
+        plant, h = self.plant, self.h
+        if self.mocap:
+            self.att_meas = plant.attitude()  # what the next cycle knows: one period old
         pl = plant.p_L
+        t = k * h
         if not all(math.isfinite(c) for c in pl) or abs(pl[0]) + abs(pl[1]) + abs(pl[2]) > 1e4:
-            diverged = True
-            notes.append(f"t={t:.2f}s: state diverged")
-            break
-        e_max = sc.max_error_m
+            self.diverged = True
+            self.notes.append(f"t={t:.2f}s: state diverged")
+            return False
+        e_max = self.cfg.scenario.max_error_m
         if e_max is not None:
-            rd = ref.sample(t + h).p
+            rd = self.ref.sample(t + h).p
             e2 = (pl[0] - rd[0]) ** 2 + (pl[1] - rd[1]) ** 2 + (pl[2] - rd[2]) ** 2
             if e2 > e_max * e_max:
-                diverged = True
-                notes.append(
+                self.diverged = True
+                self.notes.append(
                     f"t={t + h:.2f}s: load {math.sqrt(e2):.1f} m from its reference "
                     f"(> scenario.max_error_m {e_max:g} m): diverged"
                 )
-                break
-    wall = time.perf_counter() - t0
-    rec = SimRecord(**{k: np.asarray(v, dtype=float) for k, v in cols.items()})
-    if plant.slack_events:
-        notes.append(
-            f"cable went slack {plant.slack_events} time(s): the taut model's validity was left"
+                return False
+        return True
+
+    def result(self) -> SimResult:
+        wall = time.perf_counter() - self.t0
+        rec = SimRecord(**{k: np.asarray(v, dtype=float) for k, v in self.cols.items()})
+        plant = self.plant
+        notes = self.notes
+        if plant.slack_events:
+            notes.append(
+                f"cable went slack {plant.slack_events} time(s): the taut model's validity was left"
+            )
+        return SimResult(
+            record=rec,
+            controller=self.ctrl.name,
+            scenario=self.cfg.scenario.name,
+            wall_time_s=wall,
+            slack_events=plant.slack_events,
+            min_tension_n=plant.min_tension,
+            diverged=self.diverged,
+            notes=notes,
         )
-    return SimResult(
-        record=rec,
-        controller=ctrl.name,
-        scenario=sc.name,
-        wall_time_s=wall,
-        slack_events=plant.slack_events,
-        min_tension_n=plant.min_tension,
-        diverged=diverged,
-        notes=notes,
-    )
+
+
+def simulate(
+    cfg: Config,
+    seed: int | None = None,
+    controller: Controller | None = None,
+    flightlog: FlightLog | None = None,
+    monitor: Callable[[float, SlungState, ControlCommand], None] | None = None,
+) -> SimResult:
+    """One closed-loop run of ``cfg.scenario``; ``controller`` overrides the configured one.
+    ``flightlog``: every control cycle is also written as a flight-log row (the format of
+    ``companion run``, runtime/flightlog.py), which ``companion identify`` reads.
+    ``scenario.identify`` adds its doublets to the rigid body's set points.
+    ``monitor`` sees each cycle's state and command (companion.sim.abort_checks.AbortMonitor)."""
+    run = ClosedLoop(cfg, seed, controller, flightlog, monitor)
+    for k in range(run.n_steps):
+        command = run.control(k)
+        if command is None:
+            break
+        run.advance(k, command)
+        if not run.check(k):
+            break
+    return run.result()
