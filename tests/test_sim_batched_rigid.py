@@ -51,24 +51,34 @@ def _px4_cfg(  # noqa: ANN202
     return cfg
 
 
+@pytest.mark.parametrize("noise", [False, True])
 @pytest.mark.parametrize("inner", ["px4", "ardupilot"])
-def test_kernel_as_python_equals_the_scalar_airframe(inner: str) -> None:
+def test_kernel_as_python_equals_the_scalar_airframe(inner: str, noise: bool) -> None:
     """Open loop, a moving set point, four runs with different load mass and thrust scale: the
-    kernel's state after every 10 ms step is Airframe's, exactly (both inner loops)."""
+    kernel's state after every 10 ms step is Airframe's, exactly (both inner loops; with
+    ``noise`` through plant.delays' IMU noise, each run its own seed and noise levels)."""
     base = _px4_cfg("proposed", inner=inner)
-    afs, rows = [], []
+    afs, twins, rows = [], [], []
     for i in range(4):
         c = base.model_copy(deep=True)
         c.plant.load_mass *= 1.0 + 0.1 * i
         c.plant.thrust_scale *= 1.0 - 0.05 * i
+        if noise:
+            c.plant.delays.gyro_noise = (0.1 + 0.02 * i, 0.05, 0.03 * (i % 2))
+            c.plant.delays.attitude_noise_deg = 1.5 * (i != 2)
         af = Airframe(c, personality=inner, disturbances=False, seed=i)
         af.reset((0.0, 0.0, -2.0))
         afs.append(af)
-        rows.append(rk.pack_run(af))
+        # The kernel's run: its own airframe (the same seed) for the rows and the noise draws.
+        twin = Airframe(c, personality=inner, disturbances=False, seed=i)
+        twin.reset((0.0, 0.0, -2.0))
+        twins.append(twin)
+        rows.append(rk.pack_run(twin))
     S = np.array([r[0] for r in rows])
     P = np.array([r[1] for r in rows])
     step = rk.kernel(compiled=False)
-    TQ, DQ = np.zeros((4, 5)), np.zeros((4, 10, 3))
+    TQ, DQ = np.zeros((4, 10, 5)), np.zeros((4, 10, 3))
+    NZ, REC = np.zeros((4, 10, 6)), np.zeros((4, 10, rk.R_SIZE))
     moved = 0.0
     for k in range(100):
         t = k * 0.01
@@ -76,10 +86,14 @@ def test_kernel_as_python_equals_the_scalar_airframe(inner: str) -> None:
             tilt = 0.2 * math.sin(2.0 * t + i)
             q = attitude_from_b3((math.sin(tilt), -0.5 * math.sin(tilt), math.cos(tilt)), 0.1 * i)
             thr = 0.45 + 0.1 * math.sin(3.0 * t)
+            NZ[i] = rk.noise_normals(twins[i], 10)
             af.step(AttitudeTarget(q, thr), 0.01)
-            TQ[i, :4], TQ[i, 4] = q, thr
-        step(S, P, TQ, DQ, 0.01, 10)
+            TQ[i, :, :4], TQ[i, :, 4] = q, thr
+        step(S, P, TQ, DQ, 0.01, 10, NZ, REC)
         for i, af in enumerate(afs):
+            assert list(REC[i, -1, rk.R_X : rk.R_X + 15]) == list(af.plant.x)
+            if af.sensing is not None:
+                assert tuple(S[i, rk.S_AERR : rk.S_AERR + 3]) == af.sensing.att_err.x
             assert list(S[i, rk.S_X : rk.S_X + 15]) == list(af.plant.x)
             assert tuple(S[i, rk.S_ATT : rk.S_ATT + 4]) == af.plant.att
             assert tuple(S[i, rk.S_RATES : rk.S_RATES + 3]) == af.plant.rates

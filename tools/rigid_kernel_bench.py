@@ -55,14 +55,15 @@ def bench_kernel(n: int, steps: int, compiled: bool) -> float:
     S = np.array([r[0] for r in rows])
     P = np.array([r[1] for r in rows])
     DQ = np.zeros((n, 10, 3))
-    TQ = np.zeros((n, 5))
+    TQ = np.zeros((n, 10, 5))
+    NZ, REC = np.zeros((n, 1, 6)), np.zeros((n, 0, rk.R_SIZE))
     step = rk.kernel(compiled)
     t0 = time.perf_counter()
     for k in range(steps):
         q, thr = _target(k * 0.01)
-        TQ[:, :4] = q
-        TQ[:, 4] = thr
-        step(S, P, TQ, DQ, 0.01, 10)
+        TQ[:, :, :4] = q
+        TQ[:, :, 4] = thr
+        step(S, P, TQ, DQ, 0.01, 10, NZ, REC)
     return (time.perf_counter() - t0) / (steps * 10 * n) * 1e6
 
 

@@ -94,6 +94,27 @@ class Normals:
         self._i = i + 3
         return b[i], b[i + 1], b[i + 2]
 
+    def take(self, n: int) -> np.ndarray:
+        """The next ``n`` draws of three as an (n, 3) array: what ``n`` calls of :meth:`three`
+        return (the same blocks of the generator), and the stream advanced past them."""
+        parts = [np.asarray(self._buf[self._i :], dtype=float)]
+        have = parts[0].size
+        need = 3 * n
+        while have < need:
+            blk = self._g.standard_normal(self.BLOCK * 3)
+            parts.append(blk)
+            have += blk.size
+        flat = np.concatenate(parts)
+        out = flat[:need].reshape(n, 3)
+        last = parts[-1]
+        used_in_last = need - (have - last.size)
+        if len(parts) > 1:
+            self._buf = last.tolist()
+            self._i = used_in_last
+        else:
+            self._i += need
+        return out
+
 
 class DelayLine(Generic[T]):
     """Samples of a signal, each returned ``latency_s`` after its capture and held until the next.
@@ -162,6 +183,18 @@ class DelayLine(Generic[T]):
         self._q.clear()
 
 
+def gauss_markov_coeffs(dt: float, tau: float, sigma: float) -> tuple[float, float]:
+    """``(a, b)`` of the exact discretisation ``x_{k+1} = a x_k + b w_k`` over ``dt`` of a
+    first-order Gauss-Markov process of stationary rms ``sigma`` and time constant ``tau``."""
+    a = math.exp(-dt / tau)
+    return a, sigma * math.sqrt(max(0.0, 1.0 - a * a))
+
+
+def lowpass_alpha(dt: float, rc: float) -> float:
+    """The first-order low-pass ``y += alpha (w - y)`` step of ``dt`` at time constant ``rc``."""
+    return dt / (rc + dt)
+
+
 def _small_rotation(x: float, y: float, z: float) -> Quat:
     """The unit quaternion of the small rotation vector ``(x, y, z)`` (rad): ``(1, v/2)``
     normalised, whose angle ``2 atan(|v|/2)`` is ``|v|`` to 1e-4 relative at 3 deg (no sin/cos on
@@ -193,8 +226,7 @@ class AttitudeError:
             return
         if dt != self._dt:
             self._dt = dt
-            self._a = math.exp(-dt / self.tau)
-            self._b = self.sigma * math.sqrt(max(0.0, 1.0 - self._a * self._a))
+            self._a, self._b = gauss_markov_coeffs(dt, self.tau, self.sigma)
         a, b, x = self._a, self._b, self.x
         w = self.rng.three()
         self.x = (a * x[0] + b * w[0], a * x[1] + b * w[1], a * x[2] + b * w[2])
@@ -234,7 +266,7 @@ class GyroNoise:
             return w
         if dt != self._dt:
             self._dt = dt
-            self._alpha = dt / (self.rc + dt)
+            self._alpha = lowpass_alpha(dt, self.rc)
         a, y = self._alpha, self.y
         self.y = (y[0] + a * (w[0] - y[0]), y[1] + a * (w[1] - y[1]), y[2] + a * (w[2] - y[2]))
         return self.y

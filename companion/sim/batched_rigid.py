@@ -341,8 +341,10 @@ def simulate_batch_rigid(
         ctrl.pow2 = p2
     engage = engaged(p0, ref, cfg.sim.engage_blend_s)
     project = cfg.controller.project_thrust
-    TQ = np.zeros((N, 5))
+    TQ = np.zeros((N, n_sub, 5))
     DQ = np.zeros((N, n_sub, 3))
+    NZ = np.zeros((N, 1, 6))  # no IMU noise on this engine
+    REC = np.zeros((N, 0, rk.R_SIZE))
 
     alive = np.ones(N, dtype=bool)
     diverged = np.zeros(N, dtype=bool)
@@ -412,14 +414,14 @@ def simulate_batch_rigid(
                     cmd = ControlCommand(F=Fi, thrust=Tl[i], attitude=q_att)
                     a_i = tuple(att_all[i]) if att_all is not None else None
                     sp = convs[i].convert(cmd, a_i, t)
-                    TQ[i, 0:4] = sp.q
-                    TQ[i, 4] = sp.thrust_norm
+                    TQ[i, :, 0:4] = sp.q
+                    TQ[i, :, 4] = sp.thrust_norm
             else:
                 att = tuple(S[:, rk.S_ATT + j] for j in range(4)) if project else None
                 q_sp, u_sp = _setpoints(convs[0], F, np.broadcast_to(T, (N,)), att, r.yaw)
                 for j in range(4):
-                    TQ[:, j] = np.where(alive, q_sp[j], TQ[:, j])
-                TQ[:, 4] = np.where(alive, u_sp, TQ[:, 4])
+                    TQ[:, :, j] = np.where(alive, q_sp[j], TQ[:, 0, j])[:, None]
+                TQ[:, :, 4] = np.where(alive, u_sp, TQ[:, 0, 4])[:, None]
             if dist.on:
                 for j in range(n_sub):
                     qf = dist.quad_force(t_plant + 0.5 * h_sub)
@@ -430,7 +432,7 @@ def simulate_batch_rigid(
             S[~alive, rk.S_SLACK] = np.where(
                 S[~alive, rk.S_SLACK] > 0.5, S[~alive, rk.S_SLACK], 2.0
             )
-            step(S, P, TQ, DQ, h, n_sub)
+            step(S, P, TQ, DQ, h, n_sub, NZ, REC)
             x = S[:, rk.S_X : rk.S_X + 3].T
             stop = diverging(x, alive, ref, t + h, e_max)
             diverged |= stop

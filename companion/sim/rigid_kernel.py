@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from companion import geometry
+from companion.model import sensing as sn
 from companion.model.inner_loop import ardupilot as ap
 
 try:  # the ``fast`` extra: the same functions, also callable from compiled code
@@ -65,6 +66,9 @@ for _f in (
     ap._q_axis_angle,
     ap._q_from_rotvec,
     ap.thrust_vector_rotation_angles,
+    sn.gauss_markov_coeffs,
+    sn.lowpass_alpha,
+    sn._small_rotation,
 ):
     _jitable(_f)
 AP_TEA = ap.THRUST_ERROR_ANGLE
@@ -121,7 +125,12 @@ M_RIN, M_PIN, M_YIN, M_RFF, M_PFF, M_YFF = 141, 142, 143, 144, 145, 146
 M_THRIN, M_THRF, M_AVGMAX, M_HOVER = 147, 148, 149, 150
 M_LIM = 151  # 5: roll, pitch, yaw, throttle lower, throttle upper
 M_TOUT, M_ACT, M_THROUT = 156, 160, 164  # 4, 4, 1
-S_SIZE = 165
+# What the inner loop measures of the body (the truth, or through plant.delays' IMU noise:
+# companion/model/sensing.py ImuSensing.body) and the noise processes' state.
+S_MATT, S_MRATES, S_AERR, S_GY = 165, 169, 172, 175  # 4, 3, 3, 3
+S_SIZE = 178
+# One truth step's record (step_one's ``rec``): the state rows, the attitude, the estimate error.
+R_X, R_ATT, R_AERR, R_SIZE = 0, 15, 19, 22
 
 # ---- parameter row (P) ----
 P_MQ, P_ML, P_L, P_G, P_KD, P_CD = 0, 1, 2, 3, 4, 5
@@ -157,7 +166,10 @@ Q_HEMAX, Q_FFEN, Q_INTC, Q_BOOST, Q_LEARN, Q_LOOPRATE, Q_COMP = 139, 140, 141, 1
 Q_FAC = 146  # 4 x (roll, pitch, yaw)
 Q_THRFILT, Q_SLEWUP, Q_SLEWDN, Q_EXPO, Q_SPMIN, Q_SPMAX = 158, 159, 160, 161, 162, 163
 Q_YAWHR, Q_MIXMAX, Q_HOVEREVERY = 164, 165, 166
-P_SIZE = 167
+# plant.delays' IMU noise (ImuSensing): on, attitude-error rms (rad) and time constant, gyro
+# noise on, its std per axis, its low-pass RC (< 0: unfiltered)
+P_NSENS, P_ASIG, P_ATAU, P_GON, P_GSIG, P_GRC = 167, 168, 169, 170, 171, 174
+P_SIZE = 175
 
 
 @_jitable
@@ -181,7 +193,7 @@ def _clamp(v: float, lo: float, hi: float) -> float:
 @_jitable
 def _att_loop(S: np.ndarray, P: np.ndarray, tq: np.ndarray) -> None:
     """px4.attitude_rate_setpoint without the yaw-rate feed-forward, into rates_sp."""
-    w, x, y, z = S[S_ATT], S[S_ATT + 1], S[S_ATT + 2], S[S_ATT + 3]
+    w, x, y, z = S[S_MATT], S[S_MATT + 1], S[S_MATT + 2], S[S_MATT + 3]
     a, b, c, d = tq[0], tq[1], tq[2], tq[3]
     n = math.sqrt(a * a + b * b + c * c + d * d)
     a, b, c, d = a / n, b / n, c / n, d / n
@@ -381,7 +393,7 @@ def _sample(S: np.ndarray, P: np.ndarray, tq: np.ndarray, dt: float, u: np.ndarr
         S[S_FIRST] = 0.0
         k = 1.0 + a1 + a2
         for i in range(3):
-            g = S[S_RATES + i]
+            g = S[S_MRATES + i]
             v = g / k if abs(k) > FLT_EPSILON else g
             S[S_D1 + i] = v
             S[S_D2 + i] = v
@@ -391,7 +403,7 @@ def _sample(S: np.ndarray, P: np.ndarray, tq: np.ndarray, dt: float, u: np.ndarr
     for i in range(3):
         d1 = S[S_D1 + i]
         d2 = S[S_D2 + i]
-        d0 = S[S_RATES + i] - d1 * a1 - d2 * a2
+        d0 = S[S_MRATES + i] - d1 * a1 - d2 * a2
         y = d0 * b0 + d1 * b1 + d2 * b2
         S[S_D2 + i] = d1
         S[S_D1 + i] = d0
@@ -584,11 +596,11 @@ def _ap_rate_controller(S: np.ndarray, P: np.ndarray) -> None:
             used = thr_out / hover
         mix = _pmin(mix, _pmax(used, want))
     S[A_MIX] = _pclamp(mix, AP_MIX_LO, AP_MIX_HI)
-    S[M_RIN] = _ap_pid(S, P, 0, S[A_AVB], S[S_RATES], dt, S[M_LIM] > 0.5)
+    S[M_RIN] = _ap_pid(S, P, 0, S[A_AVB], S[S_MRATES], dt, S[M_LIM] > 0.5)
     S[M_RFF] = S[A_PID + 6]
-    S[M_PIN] = _ap_pid(S, P, 1, S[A_AVB + 1], S[S_RATES + 1], dt, S[M_LIM + 1] > 0.5)
+    S[M_PIN] = _ap_pid(S, P, 1, S[A_AVB + 1], S[S_MRATES + 1], dt, S[M_LIM + 1] > 0.5)
     S[M_PFF] = S[A_PID + 9 + 6]
-    S[M_YIN] = _ap_pid(S, P, 2, S[A_AVB + 2], S[S_RATES + 2], dt, S[M_LIM + 2] > 0.5)
+    S[M_YIN] = _ap_pid(S, P, 2, S[A_AVB + 2], S[S_MRATES + 2], dt, S[M_LIM + 2] > 0.5)
     S[M_YFF] = S[A_PID + 18 + 6] * S[A_FFS]
 
 
@@ -632,7 +644,7 @@ def _set3(S: np.ndarray, i: int, v: tuple) -> None:
 
 @_jitable
 def _ap_attitude_run(S: np.ndarray, P: np.ndarray) -> None:
-    q_body = ap._qnorm(_get4(S, S_ATT))
+    q_body = ap._qnorm(_get4(S, S_MATT))
     att_t = _get4(S, A_ATTT)
     corr, err, th_ang, th_err = ap.thrust_vector_rotation_angles(att_t, q_body)
     S[A_THANG] = th_ang
@@ -653,7 +665,7 @@ def _ap_attitude_run(S: np.ndarray, P: np.ndarray) -> None:
     ff = ap._qrot(geometry.quat_mul(geometry.quat_conj(q_body), att_t), _get3(S, A_AVT))
     te = th_err
     S[A_FFS] = 1.0
-    gz = S[S_RATES + 2]
+    gz = S[S_MRATES + 2]
     if te > 2.0 * AP_TEA:
         S[A_AVB], S[A_AVB + 1], S[A_AVB + 2] = rate[0], rate[1], gz
     elif te > AP_TEA:
@@ -724,7 +736,7 @@ def _ap_hover_learn(S: np.ndarray, P: np.ndarray) -> None:
     if P[Q_LEARN] < 0.5:
         return
     thr = _pclamp(S[M_THRF], 0.0, 1.0)
-    w, x, y, z = S[S_ATT], S[S_ATT + 1], S[S_ATT + 2], S[S_ATT + 3]
+    w, x, y, z = S[S_MATT], S[S_MATT + 1], S[S_MATT + 2], S[S_MATT + 3]
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     pitch = math.asin(_pmin(_pmax(2.0 * (w * y - z * x), -1.0), 1.0))
     if thr > 0.0 and abs(roll) < AP_LEVEL and abs(pitch) < AP_LEVEL:
@@ -742,9 +754,9 @@ def _ap_update(
     if S[A_STARTED] < 0.5:  # _start: relax to the measured attitude and rates
         S[A_STARTED] = 1.0
         S[A_ACC] = dt
-        _set4(S, A_ATTT, ap._qnorm(_get4(S, S_ATT)))
-        _set3(S, A_AVT, _get3(S, S_RATES))
-        _set3(S, A_AVB, _get3(S, S_RATES))
+        _set4(S, A_ATTT, ap._qnorm(_get4(S, S_MATT)))
+        _set3(S, A_AVT, _get3(S, S_MRATES))
+        _set3(S, A_AVB, _get3(S, S_MRATES))
         _ap_flight_mode(S, P, tq)
     S[A_ACC] += h
     while S[A_ACC] >= dt * (1.0 - 1e-9):
@@ -894,6 +906,45 @@ def _plant_substep(
 
 
 @_jitable
+def _sense(S: np.ndarray, P: np.ndarray, z: np.ndarray, h: float) -> None:
+    """ImuSensing.body(att, rates, h) into S_MATT / S_MRATES: the attitude error's step
+    (AttitudeError.step, normals ``z[0:3]``), the gyro noise sample (GyroNoise.sample,
+    ``z[3:6]``), the estimate ``q (x) dq(x)`` and the noisy rates; the truth without noise."""
+    if P[P_NSENS] < 0.5:
+        for i in range(4):
+            S[S_MATT + i] = S[S_ATT + i]
+        for i in range(3):
+            S[S_MRATES + i] = S[S_RATES + i]
+        return
+    sig = P[P_ASIG]
+    if sig > 0.0:
+        a, b = sn.gauss_markov_coeffs(h, P[P_ATAU], sig)
+        for i in range(3):
+            S[S_AERR + i] = a * S[S_AERR + i] + b * z[i]
+    n0 = 0.0
+    n1 = 0.0
+    n2 = 0.0
+    if P[P_GON] > 0.5:
+        w0, w1, w2 = P[P_GSIG] * z[3], P[P_GSIG + 1] * z[4], P[P_GSIG + 2] * z[5]
+        rc = P[P_GRC]
+        if rc < 0.0:
+            n0, n1, n2 = w0, w1, w2
+        else:
+            al = sn.lowpass_alpha(h, rc)
+            y0, y1, y2 = S[S_GY], S[S_GY + 1], S[S_GY + 2]
+            n0, n1, n2 = y0 + al * (w0 - y0), y1 + al * (w1 - y1), y2 + al * (w2 - y2)
+        S[S_GY], S[S_GY + 1], S[S_GY + 2] = n0, n1, n2
+    q = (S[S_ATT], S[S_ATT + 1], S[S_ATT + 2], S[S_ATT + 3])
+    if sig > 0.0:
+        q = geometry.quat_mul(q, sn._small_rotation(S[S_AERR], S[S_AERR + 1], S[S_AERR + 2]))
+    for i in range(4):
+        S[S_MATT + i] = q[i]
+    S[S_MRATES] = S[S_RATES] + n0
+    S[S_MRATES + 1] = S[S_RATES + 1] + n1
+    S[S_MRATES + 2] = S[S_RATES + 2] + n2
+
+
+@_jitable
 def step_one(
     S: np.ndarray,
     P: np.ndarray,
@@ -902,12 +953,17 @@ def step_one(
     dt: float,
     n_sub: int,
     work: np.ndarray,
+    nz: np.ndarray,
+    rec: np.ndarray,
 ) -> None:
     """Airframe.step(target, dt) of one run: ``n_sub`` truth sub-steps of ``dt / n_sub``, each
-    the PX4 loop (``update``) then the plant (``step``) on the held actuator outputs. ``tq`` is
-    the set point (q_w, q_x, q_y, q_z, thrust), ``dq`` (n_sub, 3) the force Delta_q on the
-    quadrotor in each sub-step (RigidBodyPlant's ``quad_force(t + h / 2)``); ``work`` scratch
-    space of 28 floats (allocated once per batch, not per run and step)."""
+    the inner loop (``update``, on what ImuSensing measures) then the plant (``step``) on the
+    held actuator outputs. ``tq`` (n_sub, 5) is the set point flown in each sub-step (q_w, q_x,
+    q_y, q_z, thrust), ``dq`` (n_sub, 3) the force Delta_q on the quadrotor in each sub-step
+    (RigidBodyPlant's ``quad_force(t + h / 2)``), ``nz`` (n_sub, 6) the IMU noise's standard
+    normals (attitude error, gyro; unread without noise), ``rec`` (n_sub, R_SIZE) or (0, ...):
+    the state after each sub-step; ``work`` scratch space of 28 floats (allocated once per
+    batch, not per run and step)."""
     if S[S_SLACK] > 0.5:
         return
     u = work[0:4]
@@ -921,19 +977,22 @@ def step_one(
     k = P[P_KSCALE]
     ardupilot = P[P_INNER] > 0.5
     o = A_OUT if ardupilot else S_OUT
+    keep = rec.shape[0] > 0
     for j in range(n_sub):
+        _sense(S, P, nz[min(j, nz.shape[0] - 1)], h)
+        tj = tq[j]
         if ardupilot:
-            _ap_update(S, P, tq, h, a1, a2)
+            _ap_update(S, P, tj, h, a1, a2)
         else:
             S[S_PACC] += h
             if S[S_FRESH] > 0.5:  # first set point: its thrust, and a gyro sample at once
                 S[S_FRESH] = 0.0
-                S[S_PTHR] = tq[4]
+                S[S_PTHR] = tj[4]
                 S[S_PACC] = sdt
             while S[S_PACC] >= sdt - 1e-9:
                 S[S_PACC] -= sdt
                 S[S_PT] += sdt
-                _sample(S, P, tq, sdt, u)
+                _sample(S, P, tj, sdt, u)
         for i in range(4):
             v = S[o + i]
             if not math.isfinite(v):
@@ -941,18 +1000,35 @@ def step_one(
             s = min(max((v - P[P_SPMIN]) / span, 0.0), 1.0)
             ncmd[i] = math.sqrt(min(k * ((1.0 - e) * s + e * s * s), 1.0))
         _plant_substep(S, P, ncmd, h, dq[j], a1, a2)
+        if keep:
+            r = rec[j]
+            for i in range(15):
+                r[R_X + i] = S[S_X + i]
+            for i in range(4):
+                r[R_ATT + i] = S[S_ATT + i]
+            for i in range(3):
+                r[R_AERR + i] = S[S_AERR + i]
         if S[S_SLACK] > 0.5:
             return
 
 
 def step_batch(
-    S: np.ndarray, P: np.ndarray, TQ: np.ndarray, DQ: np.ndarray, dt: float, n_sub: int
+    S: np.ndarray,
+    P: np.ndarray,
+    TQ: np.ndarray,
+    DQ: np.ndarray,
+    dt: float,
+    n_sub: int,
+    NZ: np.ndarray,
+    REC: np.ndarray,
 ) -> None:
-    """:func:`step_one` for every row: S (N, S_SIZE), P (N, P_SIZE), TQ (N, 5), DQ (N, n_sub, 3).
-    A row with ``S[S_SLACK]`` set (slack, or stopped by the caller) is left as it is."""
+    """:func:`step_one` for every row: S (N, S_SIZE), P (N, P_SIZE), TQ (N, n_sub, 5), DQ
+    (N, n_sub, 3), NZ (N, n_sub, 6) (or (N, 1, 6) unread: no run has IMU noise), REC
+    (N, n_sub, R_SIZE) or (N, 0, R_SIZE). A row with ``S[S_SLACK]`` set (slack, or stopped by
+    the caller) is left as it is."""
     work = np.empty(28)
     for i in range(S.shape[0]):
-        step_one(S[i], P[i], TQ[i], DQ[i], dt, n_sub, work)
+        step_one(S[i], P[i], TQ[i], DQ[i], dt, n_sub, work, NZ[i], REC[i])
 
 
 def pow_batch(a: np.ndarray, e: float) -> np.ndarray:
@@ -982,7 +1058,7 @@ def _compiled_pow() -> Callable[..., np.ndarray]:
 def _dependency_stamp() -> str:
     """A hash of the other sources compiled into the kernel (``register_jitable`` above)."""
     h = hashlib.sha256()
-    for mod in (geometry, ap):
+    for mod in (geometry, ap, sn):
         h.update(Path(mod.__file__).read_bytes())  # type: ignore[arg-type]
     return h.hexdigest()
 
@@ -1040,7 +1116,9 @@ def pack_run(airframe: Any) -> tuple[np.ndarray, np.ndarray]:
     coefficients, arms) stay in one place."""
     pl, il = airframe.plant, airframe.inner
     if getattr(il, "name", "") == "ardupilot":
-        return _pack_ardupilot(airframe)
+        S, P = _pack_ardupilot(airframe)
+        _pack_sensing(airframe, S, P)
+        return S, P
     if il is None or getattr(il, "name", "") != "px4" or il.sample_dt is None:
         raise ValueError(
             "rigid_kernel: only the rigid body with the PX4 (sih) or ArduPilot inner loop"
@@ -1072,7 +1150,39 @@ def pack_run(airframe: Any) -> tuple[np.ndarray, np.ndarray]:
     S[S_LPUB] = S[S_LRATE] = S[S_LATT] = S[S_LSTAT] = -1.0
     S[S_FIRST] = 1.0
     S[S_FRESH] = 1.0
+    _pack_sensing(airframe, S, P)
     return S, P
+
+
+def _pack_sensing(airframe: Any, S: np.ndarray, P: np.ndarray) -> None:
+    """The IMU noise of ``airframe.sensing`` (ImuSensing; None: the truth) into the rows. The
+    noise's normals are not in the rows: :func:`noise_normals` draws them from its streams."""
+    se = airframe.sensing
+    if se is None:
+        return
+    ae, gy = se.att_err, se.gyro
+    P[P_NSENS] = 1.0
+    P[P_ASIG], P[P_ATAU] = ae.sigma, ae.tau
+    P[P_GON] = 1.0 if gy.on else 0.0
+    P[P_GSIG : P_GSIG + 3] = gy.sigma
+    P[P_GRC] = gy.rc if gy.rc is not None else -1.0
+    S[S_AERR : S_AERR + 3] = ae.x
+    S[S_GY : S_GY + 3] = gy.y
+
+
+def noise_normals(airframe: Any, n: int) -> np.ndarray:
+    """(n, 6) the standard normals the next ``n`` truth steps of ``airframe``'s IMU noise draw
+    (attitude error, gyro; ImuSensing.body draws each only when that noise is on), taken from
+    its own streams (sensing.Normals.take), or zeros without noise."""
+    out = np.zeros((n, 6))
+    se = airframe.sensing
+    if se is None:
+        return out
+    if se.att_err.sigma > 0.0:
+        out[:, 0:3] = se.att_err.rng.take(n)
+    if se.gyro.on:
+        out[:, 3:6] = se.gyro.rng.take(n)
+    return out
 
 
 def _pack_plant(pl: Any) -> tuple[np.ndarray, np.ndarray]:
