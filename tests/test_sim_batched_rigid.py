@@ -148,8 +148,8 @@ def test_batched_rigid_equals_scalar_per_run(controller: str, inner: str) -> Non
 
 def test_montecarlo_runs_rigid_px4_on_the_batched_engine() -> None:
     """run_montecarlo picks the batched engine for this config and gets the scalar pool's
-    results; with plant.delays on, or the identified inner loop, it says why not; the
-    ArduPilot inner loop runs batched."""
+    results; with plant.delays on it takes the lock-step engine; the identified inner loop
+    runs on neither and it says why; the ArduPilot inner loop runs batched."""
     pytest.importorskip("numba")
     from companion.sim.montecarlo import choose_engine, run_montecarlo
 
@@ -167,8 +167,7 @@ def test_montecarlo_runs_rigid_px4_on_the_batched_engine() -> None:
     delayed = load_config(
         "px4_mocap", overrides=["sim.measurement=truth"], vehicle_preset="px4-sih"
     )
-    used, why = choose_engine(delayed.config, "batched")
-    assert used == "scalar" and any("plant.delays" in w for w in why)
+    assert choose_engine(delayed.config, "batched") == ("lockstep", [])
     ident = _px4_cfg("proposed")
     ident.plant.inner_loop = "identified"
     used, why = choose_engine(ident, "batched")

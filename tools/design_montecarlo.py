@@ -13,7 +13,8 @@ flown and judged all the same and reported apart: the failures that count agains
 are those among the feasible draws.
 
     nice -n 10 python tools/design_montecarlo.py [--runs 200] [--workers 2]
-        [--presets px4-sih,ardupilot-quad,x500-px4,x500-ardupilot] [--json OUT.json]
+        [--presets px4-sih,ardupilot-quad,x500-px4,x500-ardupilot] [--engine batched|scalar]
+        [--json OUT.json]
 """
 
 from __future__ import annotations
@@ -28,7 +29,9 @@ from typing import Any
 PRESETS = ("px4-sih", "ardupilot-quad", "x500-px4", "x500-ardupilot")
 
 
-def study(preset: str, runs: int, workers: int, scenario: str, latency: float) -> dict[str, Any]:
+def study(
+    preset: str, runs: int, workers: int, scenario: str, latency: float, engine: str = "batched"
+) -> dict[str, Any]:
     from companion.commands.design import default_base
     from companion.config import load_config
     from companion.design.check import ENGAGE_BLEND_S
@@ -44,7 +47,10 @@ def study(preset: str, runs: int, workers: int, scenario: str, latency: float) -
     designed = with_scenario(apply_sections(cfg, r.sections), scenario)
     designed.sim.engage_blend_s = ENGAGE_BLEND_S
     t0 = time.perf_counter()
-    res = run_montecarlo(designed, runs, workers=workers, progress=False, engine="scalar")
+    stats: dict[str, Any] = {}
+    res = run_montecarlo(
+        designed, runs, workers=workers, progress=False, engine=engine, stats=stats
+    )
     wall = time.perf_counter() - t0
     s = summarize(res)
     fs = (
@@ -69,6 +75,8 @@ def study(preset: str, runs: int, workers: int, scenario: str, latency: float) -
         ),
         "max_share": max(shares) if shares else None,
         "wall_s": wall,
+        "engine": stats.get("engine"),
+        "scalar_reruns": stats.get("scalar_reruns", 0),
     }
 
 
@@ -79,6 +87,13 @@ def main() -> int:
     ap.add_argument("--presets", default=",".join(PRESETS))
     ap.add_argument("--scenario", default="mission-circle")
     ap.add_argument("--latency", type=float, default=0.01)
+    ap.add_argument(
+        "--engine",
+        choices=("batched", "scalar"),
+        default="batched",
+        help="batched (default): the lock-step engine for these rigid-body configs, the same "
+        "results per run; scalar: one simulation per run (the reference)",
+    )
     ap.add_argument("--json")
     a = ap.parse_args()
     out = []
@@ -88,7 +103,7 @@ def main() -> int:
         "|---|---|---|---|---|---|---|---|"
     )
     for p in a.presets.split(","):
-        r = study(p, a.runs, a.workers, a.scenario, a.latency)
+        r = study(p, a.runs, a.workers, a.scenario, a.latency, a.engine)
         out.append(r)
         s = r["summary"]
         fs = r["feasible_summary"]
@@ -101,6 +116,11 @@ def main() -> int:
             f"{s['infeasible_failures']} | {f(fs.get('median_rmse_steady_m'))} | "
             f"{f(fs.get('p95_rmse_steady_m'))} | {f(fs.get('max_rmse_steady_m'))} |",
             flush=True,
+        )
+        print(
+            f"  {p}: {r['engine']} engine, wall {r['wall_s']:.1f} s, "
+            f"{r['scalar_reruns']} scalar re-runs",
+            file=sys.stderr,
         )
         for x in r["failures"]:
             print(

@@ -67,9 +67,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--engine",
         choices=("scalar", "batched"),
         default="batched",
-        help="batched (default): chunks of runs on numpy arrays, same results per run; a "
-        "rigid-body plant, mocap measurement or thrust_gain rls fall back to scalar (with a "
-        "note). scalar: one simulation per run (the reference)",
+        help="batched (default): chunks of runs on numpy arrays (the reduced plant, and the "
+        "rigid body on the ideal loop), else the lock-step engine (the rigid body behind "
+        "px4/ardupilot with plant.delays, mocap measurement, every controller option: the "
+        "scalar 100 Hz code per run, the airframes stepped together), same results per run; "
+        "what neither covers falls back to scalar (with a note). scalar: one simulation per "
+        "run (the reference)",
     )
     add_airframe_arguments(p)
 

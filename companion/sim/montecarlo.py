@@ -202,11 +202,16 @@ def run_one(item: tuple[Any, ...]) -> dict[str, Any]:
 
 ENGINES = ("scalar", "batched")
 MAX_CHUNK = 1000  # runs per batched chunk: bounds a worker's memory (~0.1 MB per 15 s run)
+# Runs per lock-step chunk: each run keeps the scalar engine's record (~1 MB per 15 s run).
+LOCKSTEP_CHUNK = 100
 
 
 def choose_engine(cfg: Config, engine: str) -> tuple[str, list[str]]:
     """The engine ``run_montecarlo`` uses for ``cfg`` when asked for ``engine``, and why the
-    batched one was not used (empty when it was, or when ``scalar`` was asked)."""
+    batched one was not used (empty when it was, or when ``scalar`` was asked). ``batched``
+    is the array engine (companion/sim/batched.py, batched_rigid.py) where it covers the config,
+    else the lock-step engine (companion/sim/batched_lockstep.py: the scalar 100 Hz code per
+    run, the rigid bodies and inner loops stepped together), else ``scalar``."""
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r} (one of {', '.join(ENGINES)})")
     if engine == "scalar":
@@ -214,7 +219,16 @@ def choose_engine(cfg: Config, engine: str) -> tuple[str, list[str]]:
     from companion.sim.batched import unsupported
 
     why = unsupported(cfg)
-    return ("scalar", why) if why else ("batched", [])
+    if not why:
+        return "batched", []
+    if cfg.plant.model == "rigid-body":
+        from companion.sim.batched_lockstep import unsupported_lockstep
+
+        why_ls = unsupported_lockstep(cfg)
+        if not why_ls:
+            return "lockstep", []
+        return "scalar", why_ls
+    return "scalar", why
 
 
 def _outcome(
@@ -321,6 +335,46 @@ def run_batch(item: tuple[Any, ...]) -> dict[str, Any]:
     return {"results": out, "max_rss_kb": int(rss), "scalar_reruns": reruns}
 
 
+def run_lockstep(item: tuple[Any, ...]) -> dict[str, Any]:
+    """Worker: a chunk of samples on the lock-step engine (as :func:`run_batch`; ``item`` as
+    there): per run :func:`run_one`'s result, from companion.sim.batched_lockstep's runs; a run
+    whose cable went slack or whose scalar code raised is re-flown here with ``run_one``."""
+    import resource
+
+    from companion.sim.abort_checks import AbortMonitor, verdict_dict
+    from companion.sim.batched_lockstep import simulate_lockstep
+    from companion.sim.metrics import compute_metrics
+
+    cfg_data, sample_data, fail_rmse = item[:3]
+    n = len(sample_data)
+    per_params = item[3] if len(item) > 3 else [{}] * n
+    scales = item[4] if len(item) > 4 else [1.0] * n
+    ss = [Sample(**d) for d in sample_data]
+    cfgs, shares, mons = [], [], []
+    for i, s in enumerate(ss):
+        nominal = job_config(cfg_data, per_params[i], scales[i])
+        shares.append(draw_hover_share(nominal, s))
+        c = apply_sample(nominal, s)
+        cfgs.append(c)
+        mons.append(AbortMonitor(c))
+    try:
+        res: list[Any] = simulate_lockstep(cfgs, [s.seed for s in ss], mons)
+    except Exception:  # noqa: BLE001 - the chunk falls back to the reference engine
+        res = [None] * n
+    out, reruns = [], 0
+    for i, s in enumerate(ss):
+        r = res[i]
+        if r is None or isinstance(r, BaseException):
+            out.append(run_one((cfg_data, sample_data[i], fail_rmse, per_params[i], scales[i])))
+            reruns += 1
+            continue
+        m = compute_metrics(r, steady_after=cfgs[i].scenario.steady_after)
+        m["would_abort"] = verdict_dict(mons[i])
+        out.append(_outcome(s, m, fail_rmse, shares[i]))
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return {"results": out, "max_rss_kb": int(rss), "scalar_reruns": reruns}
+
+
 def run_montecarlo(
     cfg: Config,
     runs: int,
@@ -365,12 +419,15 @@ def run_jobs(
     out: list[dict[str, Any] | None] = [None] * runs
     bar = tqdm(total=runs, desc="montecarlo", unit="run", file=sys.stderr, disable=not progress)
     plain = all(not j.params and j.noise_scale == 1.0 for j in jobs)
-    if used == "batched":
+    if used in ("batched", "lockstep"):
+        worker = run_batch if used == "batched" else run_lockstep
         if scheduler:  # every worker of the cluster gets chunks
             from companion.sim.cluster import n_workers
 
             workers = n_workers(scheduler)
-        n_chunks = max(workers, math.ceil(runs / MAX_CHUNK))
+        n_chunks = max(
+            workers, math.ceil(runs / (MAX_CHUNK if used == "batched" else LOCKSTEP_CHUNK))
+        )
         bounds = np.linspace(0, runs, min(n_chunks, runs) + 1).round().astype(int)
         chunks = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
@@ -401,15 +458,15 @@ def run_jobs(
             if scheduler:
                 from companion.sim.cluster import map_unordered
 
-                for j, r in map_unordered(run_batch, items, scheduler):
+                for j, r in map_unordered(worker, items, scheduler):
                     take(j, r)
             elif workers <= 1 or len(items) == 1:
                 for j, it in enumerate(items):
-                    take(j, run_batch(it))
+                    take(j, worker(it))
             else:
                 ctx = mp.get_context("spawn")
                 with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
-                    futs = {ex.submit(run_batch, it): j for j, it in enumerate(items)}
+                    futs = {ex.submit(worker, it): j for j, it in enumerate(items)}
                     for f in as_completed(futs):
                         take(futs[f], f.result())
         finally:
