@@ -27,7 +27,7 @@
     python tools/bench.py [--calls N] [--json] [--latency] [--plants]
     python tools/bench.py --tune-batch [--tb-candidates 8] [--tb-runs 200] [--mc-workers 2]
     python tools/bench.py --montecarlo [--mc-runs 1000] [--mc-scalar-runs N] [--mc-workers 2]
-        [--plant rigid-body [--mc-inner px4|ardupilot]]
+        [--plant rigid-body [--mc-inner px4|ardupilot] [--mc-delays]]
         [--mc-config robust]
 """
 
@@ -138,6 +138,11 @@ def main() -> int:
         default="px4",
         help="rigid body's inner loop (ardupilot: ardupilot_mocap on the ardupilot-quad preset)",
     )
+    ap.add_argument(
+        "--mc-delays",
+        action="store_true",
+        help="rigid body: keep the config's plant.delays and measurement (the lock-step engine)",
+    )
     ap.add_argument("--tune-batch", action="store_true", help="only tune's candidate batching")
     ap.add_argument("--tb-candidates", type=int, default=8)
     ap.add_argument("--tb-runs", type=int, default=200)
@@ -156,6 +161,7 @@ def main() -> int:
             args.mc_workers,
             plant=args.plant,
             inner=args.mc_inner,
+            delays=args.mc_delays,
         )
         print(json.dumps(rep, indent=1) if args.json else format_montecarlo(rep))
         return 0
@@ -312,11 +318,14 @@ def montecarlo_section(
     workers: int,
     plant: str = "paper",
     inner: str = "px4",
+    delays: bool = False,
 ) -> dict:
     """Batched engine vs the scalar process pool on the same Monte Carlo (circle-noise, 15 s).
     ``plant`` rigid-body: the config on the px4-sih preset (``inner`` ardupilot: ardupilot-quad)
     with the rigid body behind that inner loop, the truth measurement and no plant.delays (what
-    the batched rigid-body engine covers, companion/sim/batched_rigid.py)."""
+    the batched rigid-body engine covers, companion/sim/batched_rigid.py); with ``delays`` the
+    config's own plant.delays and measurement (the deployment's mocap path, drawn per run: the
+    lock-step engine, companion/sim/batched_lockstep.py)."""
     import math
     import resource
 
@@ -325,18 +334,25 @@ def montecarlo_section(
 
     if plant == "rigid-body":
         preset = "ardupilot-quad" if inner == "ardupilot" else "px4-sih"
+        over = ["plant.model=rigid-body", f"plant.inner_loop={inner}"]
         base = load_config(
             config,
-            overrides=[
-                "plant.model=rigid-body",
-                f"plant.inner_loop={inner}",
-                "sim.measurement=truth",
-            ],
+            overrides=over if delays else [*over, "sim.measurement=truth"],
             vehicle_preset=preset,
         ).config
-        base.plant.delays = LoopDelays()
         name = "ArduPilot" if inner == "ardupilot" else "PX4"
-        config = f"{config} ({preset}, rigid body + {name}, truth measurement, no plant.delays)"
+        if delays:
+            d = base.plant.delays
+            config = (
+                f"{config} ({preset}, rigid body + {name}, {base.sim.measurement} measurement, "
+                f"plant.delays mocap {d.mocap_latency_s * 1e3:g} ms at {d.mocap_rate_hz} Hz, "
+                f"attitude {d.attitude_delay_s * 1e3:g} ms at {d.attitude_rate_hz} Hz, set point "
+                f"{d.setpoint_delay_s * 1e3:g} ms, gyro noise {tuple(d.gyro_noise)} rad/s, "
+                f"attitude noise {d.attitude_noise_deg:g} deg)"
+            )
+        else:
+            base.plant.delays = LoopDelays()
+            config = f"{config} ({preset}, rigid body + {name}, truth measurement, no plant.delays)"
     else:
         base = load_config(config).config
     cfg = with_scenario(base, "circle-noise")
@@ -359,7 +375,7 @@ def montecarlo_section(
     res_b = run_montecarlo(cfg, runs, engine="batched", stats=st, **kw)
     wall_b, cpu_b = time.perf_counter() - t0, cpu() - c0
     load1 = os.getloadavg()[0]
-    if st["engine"] != "batched":
+    if st["engine"] not in ("batched", "lockstep"):
         raise SystemExit(f"{config}: not batched ({'; '.join(st['batched_unsupported'])})")
     # Run i's draw depends on the seed and i only: the first scalar_runs batched runs are the
     # scalar ones' samples.
@@ -384,6 +400,7 @@ def montecarlo_section(
             "max_worker_rss_mb": rss_s,
         },
         "batched": {
+            "engine": st["engine"],
             "runs": runs,
             "wall_s": wall_b,
             "cpu_s": cpu_b,
@@ -462,7 +479,7 @@ def format_montecarlo(r: dict) -> str:
             f"({r['cpus']} CPUs):",
             f"  scalar pool   {s['runs']:5d} runs  {s['wall_s']:7.1f} s  "
             f"(CPU {s['cpu_s']:.1f} s)  peak worker RSS {s['max_worker_rss_mb']:.0f} MB",
-            f"  batched       {b['runs']:5d} runs  {b['wall_s']:7.1f} s  "
+            f"  {b['engine']:13s} {b['runs']:5d} runs  {b['wall_s']:7.1f} s  "
             f"(CPU {b['cpu_s']:.1f} s)  peak worker RSS {b['max_worker_rss_mb']:.0f} MB  "
             f"({b['scalar_reruns']} runs re-run scalar)",
             f"  speed-up per run {r['speedup_per_run']:.1f}x wall, "

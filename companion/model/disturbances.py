@@ -16,6 +16,24 @@ from companion.config.core import PlantConfig
 from companion.types import Vec3
 
 
+def delta_q(
+    t: float, c: Vec3, a: Vec3, w: Vec3, ph: Vec3, step: Vec3, t_step: float, ramp: float
+) -> Vec3:
+    """The force on the quadrotor at ``t`` without the turbulence: ``c + a sin(w t + ph)`` plus
+    the 1-cos gust step ``step`` from ``t_step`` over ``ramp`` (plain floats: the batched
+    rigid-body kernel compiles this function too)."""
+    fx = c[0] + a[0] * math.sin(w[0] * t + ph[0])
+    fy = c[1] + a[1] * math.sin(w[1] * t + ph[1])
+    fz = c[2] + a[2] * math.sin(w[2] * t + ph[2])
+    if t > t_step:
+        r = min(1.0, (t - t_step) / ramp)
+        k = 0.5 - 0.5 * math.cos(math.pi * r)
+        fx += k * step[0]
+        fy += k * step[1]
+        fz += k * step[2]
+    return (fx, fy, fz)
+
+
 class QuadForce:
     """Force on the quadrotor as a function of time: Delta_q plus gusts (N, NED)."""
 
@@ -42,16 +60,9 @@ class QuadForce:
     def __call__(self, t: float) -> Vec3:
         if not self.enabled:
             return (0.0, 0.0, 0.0)
-        c, a, w, ph = self._c, self._a, self._w, self._ph
-        fx = c[0] + a[0] * math.sin(w[0] * t + ph[0])
-        fy = c[1] + a[1] * math.sin(w[1] * t + ph[1])
-        fz = c[2] + a[2] * math.sin(w[2] * t + ph[2])
-        if t > self._t_step:
-            r = min(1.0, (t - self._t_step) / self._ramp)
-            k = 0.5 - 0.5 * math.cos(math.pi * r)
-            fx += k * self._step[0]
-            fy += k * self._step[1]
-            fz += k * self._step[2]
+        fx, fy, fz = delta_q(
+            t, self._c, self._a, self._w, self._ph, self._step, self._t_step, self._ramp
+        )
         if self._knots:
             u = (t / self._knot_dt) % (len(self._knots) - 1)
             i = int(u)

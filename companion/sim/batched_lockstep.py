@@ -31,12 +31,14 @@ Pure: no I/O.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from companion.config import Config
 from companion.model.airframe import resolve_inner_loop
+from companion.model.sensing import EPS_T
 
 from . import rigid_kernel as rk
 from .offline import ClosedLoop, SimResult
@@ -91,6 +93,16 @@ def _sync(plant, row: np.ndarray) -> None:  # noqa: ANN001 - RigidBodyPlant
     plant._acc = ((r[c], r[c + 1], r[c + 2]), (r[c + 3], r[c + 4], r[c + 5]))
     f = rk.S_FEXT
     plant._f_ext = (r[f], r[f + 1], r[f + 2])
+
+
+def _next_due(r: ClosedLoop) -> float:
+    """The earliest time at which a delay line with a rate of its own is due (DelayLine.due:
+    ``t >= next_t - EPS_T``); inf without one."""
+    thr = math.inf
+    for line in (r.mocap_line, r.tel_line):
+        if line is not None and line.period is not None:
+            thr = min(thr, line.next_t - EPS_T)
+    return thr
 
 
 def simulate_lockstep(
@@ -157,8 +169,15 @@ def simulate_lockstep(
         NZ = np.zeros((n, n_sub, 6))
     capturing = any(r is not None and r.chunked for r in runs)
     REC = np.zeros((n, n_sub if capturing else 0, rk.R_SIZE))
+    # Delta_q: in the kernel (disturbances.delta_q) without turbulence, else from the run's
+    # own QuadForce here.
     forces = [
-        r.plant.quad_force if r is not None and r.plant.quad_force.enabled else None for r in runs
+        r.plant.quad_force
+        if r is not None
+        and r.plant.quad_force.enabled
+        and not rk.pack_quad_force(r.plant.quad_force, P[i])
+        else None
+        for i, r in enumerate(runs)
     ]
     h_sub = h / n_sub
     for k in range(n_steps):
@@ -182,20 +201,19 @@ def simulate_lockstep(
                 alive[i] = False
                 S[i, rk.S_SLACK] = 2.0
                 continue
-            tg = r.targets(k, cmd) if r.chunked else None
-            if tg is None:
-                TQ[i, :, 0:4] = cmd.q  # type: ignore[attr-defined]
-                TQ[i, :, 4] = cmd.thrust  # type: ignore[attr-defined]
+            if r.chunked:
+                TQ[i] = [(c.q[0], c.q[1], c.q[2], c.q[3], c.thrust) for c in r.targets(k, cmd)]  # type: ignore[attr-defined]
             else:
-                for j, c in enumerate(tg):
-                    TQ[i, j, 0:4] = c.q  # type: ignore[attr-defined]
-                    TQ[i, j, 4] = c.thrust  # type: ignore[attr-defined]
+                q = cmd.q  # type: ignore[attr-defined]
+                TQ[i] = (q[0], q[1], q[2], q[3], cmd.thrust)  # type: ignore[attr-defined]
             qf = forces[i]
             if qf is not None:
                 tp = float(S[i, rk.S_T])
-                for j in range(n_sub):
-                    DQ[i, j] = qf(tp + 0.5 * h_sub)
+                dq = []
+                for _ in range(n_sub):
+                    dq.append(qf(tp + 0.5 * h_sub))
                     tp = tp + h_sub
+                DQ[i] = dq
         if NW is not None:
             NZ[:] = NW[:, k % NOISE_WINDOW]
         step(S, P, TQ, DQ, h, n_sub, NZ, REC)
@@ -208,9 +226,12 @@ def simulate_lockstep(
             plant = r.plant
             imu = r.airframe.sensing  # type: ignore[union-attr]
             if r.chunked:
+                # ClosedLoop.advance's captures after each truth step: only where a line is due
+                # (the lines with a rate of their own within the period, every line at its end).
+                thr = _next_due(r)
                 for j in range(n_sub):
                     tc, last = r.sub_time(k, j)
-                    if r.capture_due(tc, last):
+                    if (last or tc >= thr) and r.capture_due(tc, last):
                         row = REC[i, j].tolist()
                         plant.x = row[rk.R_X : rk.R_X + 15]
                         a = rk.R_ATT
@@ -219,6 +240,7 @@ def simulate_lockstep(
                             e = rk.R_AERR
                             imu.att_err.x = (row[e], row[e + 1], row[e + 2])
                         r.capture(tc, last)
+                        thr = _next_due(r)
             _sync(plant, S[i])
             if imu is not None:
                 e = rk.S_AERR

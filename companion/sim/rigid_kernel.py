@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from companion import geometry
+from companion.model import disturbances as di
 from companion.model import sensing as sn
 from companion.model.inner_loop import ardupilot as ap
 
@@ -69,6 +70,7 @@ for _f in (
     sn.gauss_markov_coeffs,
     sn.lowpass_alpha,
     sn._small_rotation,
+    di.delta_q,
 ):
     _jitable(_f)
 AP_TEA = ap.THRUST_ERROR_ANGLE
@@ -169,7 +171,10 @@ Q_YAWHR, Q_MIXMAX, Q_HOVEREVERY = 164, 165, 166
 # plant.delays' IMU noise (ImuSensing): on, attitude-error rms (rad) and time constant, gyro
 # noise on, its std per axis, its low-pass RC (< 0: unfiltered)
 P_NSENS, P_ASIG, P_ATAU, P_GON, P_GSIG, P_GRC = 167, 168, 169, 170, 171, 174
-P_SIZE = 175
+# Delta_q computed in the kernel (disturbances.delta_q; 0: the caller's ``dq``): on, const,
+# amp, freq, phase, step (3 each), step time, ramp
+P_QF, P_QC, P_QA, P_QW, P_QPH, P_QSTEP, P_QTS, P_QRAMP = 175, 176, 179, 182, 185, 188, 191, 192
+P_SIZE = 193
 
 
 @_jitable
@@ -962,7 +967,7 @@ def step_one(
     q_y, q_z, thrust), ``dq`` (n_sub, 3) the force Delta_q on the quadrotor in each sub-step
     (RigidBodyPlant's ``quad_force(t + h / 2)``), ``nz`` (n_sub, 6) the IMU noise's standard
     normals (attitude error, gyro; unread without noise), ``rec`` (n_sub, R_SIZE) or (0, ...):
-    the state after each sub-step; ``work`` scratch space of 28 floats (allocated once per
+    the state after each sub-step; ``work`` scratch space of 31 floats (allocated once per
     batch, not per run and step)."""
     if S[S_SLACK] > 0.5:
         return
@@ -999,7 +1004,22 @@ def step_one(
                 v = 0.0
             s = min(max((v - P[P_SPMIN]) / span, 0.0), 1.0)
             ncmd[i] = math.sqrt(min(k * ((1.0 - e) * s + e * s * s), 1.0))
-        _plant_substep(S, P, ncmd, h, dq[j], a1, a2)
+        if P[P_QF] > 0.5:  # RigidBodyPlant: quad_force(t + h / 2)
+            f = di.delta_q(
+                S[S_T] + 0.5 * h,
+                (P[P_QC], P[P_QC + 1], P[P_QC + 2]),
+                (P[P_QA], P[P_QA + 1], P[P_QA + 2]),
+                (P[P_QW], P[P_QW + 1], P[P_QW + 2]),
+                (P[P_QPH], P[P_QPH + 1], P[P_QPH + 2]),
+                (P[P_QSTEP], P[P_QSTEP + 1], P[P_QSTEP + 2]),
+                P[P_QTS],
+                P[P_QRAMP],
+            )
+            dqj = work[28:31]
+            dqj[0], dqj[1], dqj[2] = f[0], f[1], f[2]
+        else:
+            dqj = dq[j]
+        _plant_substep(S, P, ncmd, h, dqj, a1, a2)
         if keep:
             r = rec[j]
             for i in range(15):
@@ -1026,7 +1046,7 @@ def step_batch(
     (N, n_sub, 3), NZ (N, n_sub, 6) (or (N, 1, 6) unread: no run has IMU noise), REC
     (N, n_sub, R_SIZE) or (N, 0, R_SIZE). A row with ``S[S_SLACK]`` set (slack, or stopped by
     the caller) is left as it is."""
-    work = np.empty(28)
+    work = np.empty(31)
     for i in range(S.shape[0]):
         step_one(S[i], P[i], TQ[i], DQ[i], dt, n_sub, work, NZ[i], REC[i])
 
@@ -1058,7 +1078,7 @@ def _compiled_pow() -> Callable[..., np.ndarray]:
 def _dependency_stamp() -> str:
     """A hash of the other sources compiled into the kernel (``register_jitable`` above)."""
     h = hashlib.sha256()
-    for mod in (geometry, ap, sn):
+    for mod in (geometry, ap, sn, di):
         h.update(Path(mod.__file__).read_bytes())  # type: ignore[arg-type]
     return h.hexdigest()
 
@@ -1168,6 +1188,19 @@ def _pack_sensing(airframe: Any, S: np.ndarray, P: np.ndarray) -> None:
     P[P_GRC] = gy.rc if gy.rc is not None else -1.0
     S[S_AERR : S_AERR + 3] = ae.x
     S[S_GY : S_GY + 3] = gy.y
+
+
+def pack_quad_force(qf: Any, P: np.ndarray) -> bool:
+    """Delta_q of RigidBodyPlant ``quad_force`` (disturbances.QuadForce) computed in the kernel
+    (``P[P_QF]``) when it has no turbulence knots; False: the caller passes ``dq``."""
+    if not qf.enabled or qf._knots:
+        return False
+    P[P_QF] = 1.0
+    P[P_QC : P_QC + 3], P[P_QA : P_QA + 3] = qf._c, qf._a
+    P[P_QW : P_QW + 3], P[P_QPH : P_QPH + 3] = qf._w, qf._ph
+    P[P_QSTEP : P_QSTEP + 3] = qf._step
+    P[P_QTS], P[P_QRAMP] = qf._t_step, qf._ramp
+    return True
 
 
 def noise_normals(airframe: Any, n: int) -> np.ndarray:
