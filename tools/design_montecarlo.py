@@ -22,6 +22,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import resource
 import sys
 import time
 from typing import Any
@@ -46,12 +48,21 @@ def study(
     r = design_profile(cfg)
     designed = with_scenario(apply_sections(cfg, r.sections), scenario)
     designed.sim.engage_blend_s = ENGAGE_BLEND_S
-    t0 = time.perf_counter()
+
+    def cpu() -> float:  # CPU seconds of this process and its finished workers
+        a, b = (
+            resource.getrusage(resource.RUSAGE_SELF),
+            resource.getrusage(resource.RUSAGE_CHILDREN),
+        )
+        return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
+    load0 = os.getloadavg()[0]
+    t0, c0 = time.perf_counter(), cpu()
     stats: dict[str, Any] = {}
     res = run_montecarlo(
         designed, runs, workers=workers, progress=False, engine=engine, stats=stats
     )
-    wall = time.perf_counter() - t0
+    wall, cpu_s = time.perf_counter() - t0, cpu() - c0
     s = summarize(res)
     fs = (
         summarize([x for x in res if not x["infeasible"]])
@@ -75,6 +86,8 @@ def study(
         ),
         "max_share": max(shares) if shares else None,
         "wall_s": wall,
+        "cpu_s": cpu_s,
+        "load_average_1min": [load0, os.getloadavg()[0]],
         "engine": stats.get("engine"),
         "scalar_reruns": stats.get("scalar_reruns", 0),
     }
@@ -118,7 +131,8 @@ def main() -> int:
             flush=True,
         )
         print(
-            f"  {p}: {r['engine']} engine, wall {r['wall_s']:.1f} s, "
+            f"  {p}: {r['engine']} engine, wall {r['wall_s']:.1f} s, CPU {r['cpu_s']:.1f} s, "
+            f"load average {r['load_average_1min'][0]:.1f} -> {r['load_average_1min'][1]:.1f}, "
             f"{r['scalar_reruns']} scalar re-runs",
             file=sys.stderr,
         )
