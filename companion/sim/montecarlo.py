@@ -20,9 +20,14 @@ Engines: ``scalar`` runs companion.sim.offline.simulate once per sample (the ref
 ``batched`` (companion/sim/batched.py) steps a chunk of samples at once on numpy arrays, one chunk
 per worker process, and gives the scalar engine's per-run results (to rounding; tests/
 test_sim_batched.py). It covers the reduced plant with the controllers proposed / no-do / quad,
-the prefilter and the thrust-gain ``calibrate`` (the shipped profiles); for a rigid-body plant,
-mocap measurement or ``thrust_gain.method: rls`` ``run_montecarlo`` falls back to ``scalar``
-(``choose_engine`` says why), and a run whose cable would go slack is re-run with ``scalar``.
+the prefilter and the thrust-gain ``calibrate`` (the shipped profiles), and the rigid body behind
+the PX4 / ArduPilot inner loop on the ideal loop (companion/sim/batched_rigid.py). A rigid-body
+config it cannot run (``plant.delays``, mocap measurement, the observer thrust gain, the
+reference preview or jerk / drag feed-forwards: the designed profiles) goes to the lock-step
+engine (companion/sim/batched_lockstep.py, :func:`run_lockstep`: the scalar 100 Hz code per run,
+the airframes stepped together by the compiled kernel; the same records bit for bit), the rest
+to ``scalar`` (``choose_engine`` says why); a run whose cable would go slack is re-run with
+``scalar``.
 Measured in tools/bench.py ``--montecarlo`` (robust profile, 1000 x 15 s circle-noise runs,
 2 workers on a shared 2-CPU machine): batched 10.4-14.4 s, scalar pool 237-318 s (22x), per-run
 steady RMSE equal to 2e-16 m, the same failures.

@@ -21,10 +21,17 @@ numba installed (the ``fast`` extra) :func:`kernel` compiles them in nopython mo
 the source of ardupilot.py or geometry.py, compiled in from there, changed) and :func:`step_batch` loops over the runs in machine code; without numba the same
 functions run as Python (slow, for checking only).
 
+The autopilot's IMU noise of ``plant.delays`` (companion/model/sensing.py ImuSensing: the
+attitude-estimate error and the gyro noise) runs here too, its plain-float parts compiled from
+sensing.py; the inner loop flies on the measured body (``S_MATT`` / ``S_MRATES``), the normals
+come from each run's own streams (:func:`noise_normals`). The set point may change between truth
+steps (``tq`` per sub-step: the set-point delay line), and the state after each truth step can be
+kept (``rec``: the delay lines' captures, companion/sim/batched_lockstep.py). Delta_q without
+turbulence is computed here (disturbances.delta_q, :func:`pack_quad_force`).
+
 Not covered (the caller must use the scalar engine): the slack (two-body) phase (a run whose
 tension goes negative is flagged), payload change, battery sag within a step, body-rate
-feed-forward in the set point (``body_rates``), ``plant.delays`` (IMU noise, delay lines),
-``sih=False``, floor contact. Pure: no I/O.
+feed-forward in the set point (``body_rates``), ``sih=False``, floor contact. Pure: no I/O.
 """
 
 from __future__ import annotations
