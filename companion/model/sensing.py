@@ -164,6 +164,17 @@ class DelayLine(Generic[T]):
             return q[0][1]
         return None
 
+    def get_each(self, times: list[float]) -> list[T | None]:
+        """:meth:`get` at each of ``times`` (ascending), in one call."""
+        q, lat = self._q, self.latency
+        out: list[T | None] = []
+        for t in times:
+            edge = t - lat + EPS_T
+            while len(q) > 1 and q[1][0] <= edge:
+                q.popleft()
+            out.append(q[0][1] if q and q[0][0] <= edge else None)
+        return out
+
     def arrivals(self, t: float) -> list[tuple[float, T]]:
         """Every sample (capture time, value) that became available in ``(last call, t]``, in
         order, and forget them (the mocap path: each frame reaches the estimator once)."""

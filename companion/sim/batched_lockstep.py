@@ -76,21 +76,29 @@ def unsupported_lockstep(cfg: Config) -> list[str]:
 
 
 def _sync(plant, row: np.ndarray) -> None:  # noqa: ANN001 - RigidBodyPlant
-    """The scalar plant's state from a kernel state row (what ClosedLoop reads of it)."""
+    """The scalar plant's state from a kernel state row: what ClosedLoop.control and check read
+    of it (the state rows, attitude, thrust, tension, the accelerations; the minimum tension is
+    taken at the end, :func:`_sync_end`)."""
     r = row.tolist()
     x = rk.S_X
     plant.x = r[x : x + 15]
     a = rk.S_ATT
     plant.att = (r[a], r[a + 1], r[a + 2], r[a + 3])
+    plant.tension = r[rk.S_TL]
+    plant.thrust = r[rk.S_THRUST]
+    c = rk.S_ACC
+    plant._acc = ((r[c], r[c + 1], r[c + 2]), (r[c + 3], r[c + 4], r[c + 5]))
+
+
+def _sync_end(plant, row: np.ndarray) -> None:  # noqa: ANN001 - RigidBodyPlant
+    """The rest of the scalar plant's state, once at the end of the run."""
+    _sync(plant, row)
+    r = row.tolist()
     w = rk.S_RATES
     plant.rates = (r[w], r[w + 1], r[w + 2])
     plant.motor_speed = r[rk.S_N : rk.S_N + 4]
     plant.t = r[rk.S_T]
-    plant.tension = r[rk.S_TL]
     plant.min_tension = r[rk.S_MINTL]
-    plant.thrust = r[rk.S_THRUST]
-    c = rk.S_ACC
-    plant._acc = ((r[c], r[c + 1], r[c + 2]), (r[c + 3], r[c + 4], r[c + 5]))
     f = rk.S_FEXT
     plant._f_ext = (r[f], r[f + 1], r[f + 2])
 
@@ -256,5 +264,6 @@ def simulate_lockstep(
         if S[i, rk.S_SLACK] > 0.5 and S[i, rk.S_SLACK] < 1.5:
             out[i] = None  # went slack
             continue
+        _sync_end(r.plant, S[i])
         out[i] = r.result()
     return out

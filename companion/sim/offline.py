@@ -531,8 +531,9 @@ class ClosedLoop:
         sp_line.offer(k * self.h, command)
         if self.first_cmd is None:
             self.first_cmd = command  # what the autopilot flew before the first one arrives
-        t, h_sub = k * self.h, self.h_sub
-        return [sp_line.get(t + j * h_sub) or self.first_cmd for j in range(self.n_sub)]
+        t, h_sub, first = k * self.h, self.h_sub, self.first_cmd
+        got = sp_line.get_each([t + j * h_sub for j in range(self.n_sub)])
+        return [c or first for c in got]
 
     def sub_time(self, k: int, j: int) -> tuple[float, bool]:
         """The time after truth step ``j`` of cycle ``k``, and whether it ends the cycle."""
