@@ -140,3 +140,32 @@ def test_prestream_hover_is_level_at_the_measured_yaw() -> None:
     assert sp.tilt_deg == pytest.approx(0.0, abs=1e-9)
     assert sp.thrust_norm == pytest.approx(boosted.hover(meas).thrust_norm)
     assert boosted.hover(meas).q == meas  # 'measured': held as it is
+
+
+def test_prestream_brakes_the_measured_velocity() -> None:
+    """mission.prestream_damping_s: with a measured velocity the level pre-stream brakes it over
+    the time constant (tilt against the horizontal drift, less thrust while climbing), capped at
+    PRESTREAM_ACCEL_MAX; without a velocity, or with 0, it is the plain level hover."""
+    from companion.control.setpoint import PRESTREAM_ACCEL_MAX
+    from companion.geometry import body_z_of, euler_from_quat
+
+    cfg = _cfg()
+    assert cfg.mission.prestream_damping_s == 1.0
+    conv = SetpointConverter(cfg)
+    meas = quat_from_euler(0.0, 0.0, math.radians(90.0))
+    plain = conv.hover(meas, level=True)
+    # Drifting north at 0.3 m/s and climbing at 0.3 m/s (NED: v_z < 0).
+    sp = conv.hover(meas, level=True, velocity=(0.3, 0.0, -0.3), damping_s=1.0)
+    g = cfg.vehicle.gravity
+    b3 = body_z_of(sp.q)
+    # Thrust along -b3 points south: the body z axis leans north, by atan(0.3 / (g - 0.3)).
+    assert b3[0] > 0.0 and abs(b3[1]) < 1e-12
+    assert sp.tilt_deg == pytest.approx(math.degrees(math.atan2(0.3, g - 0.3)), rel=1e-9)
+    assert sp.thrust_n == pytest.approx(plain.thrust_n * math.hypot(0.3, g - 0.3) / g, rel=1e-9)
+    assert sp.thrust_norm < plain.thrust_norm
+    assert euler_from_quat(sp.q)[2] == pytest.approx(math.radians(90.0))
+    # A fast drift: the braking acceleration is capped.
+    fast = conv.hover(meas, level=True, velocity=(0.0, 3.0, 0.0), damping_s=1.0)
+    assert fast.tilt_deg == pytest.approx(math.degrees(math.atan2(PRESTREAM_ACCEL_MAX, g)))
+    assert conv.hover(meas, level=True, velocity=(0.3, 0.0, -0.3), damping_s=0.0) == plain
+    assert conv.hover(meas, level=True, velocity=None, damping_s=1.0) == plain

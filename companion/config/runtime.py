@@ -193,6 +193,13 @@ class MissionConfig(Strict):
     # mode (0.8 s on PX4 SIH): a held tilt keeps accelerating the vehicle there (0.3 m/s at the
     # engage in the truth-mode flights), level only lets it coast.
     prestream_attitude: Literal["level", "measured"] = "level"
+    # With 'level': brake the measured velocity over this time constant (tilt <= ~5 deg, the
+    # thrust about the hover thrust), so that a hover throttle a few percent off or the
+    # autopilot's hold drift does not grow through the ~1 s before the mode is seen (PX4 SIH,
+    # truth mode: 0.25 m/s^2 upwards on 0.515 throttle, engage peaks 0.30-0.34 m). 0: off.
+    prestream_damping_s: float = Field(
+        1.0, ge=0, le=10, description="s, the pre-stream's velocity braking (0: off)"
+    )
     blend_s: float = Field(
         3.0, ge=0, description="from the load's engage point into the trajectory"
     )

@@ -22,6 +22,7 @@ from companion.config import Config
 from companion.geometry import (
     body_z_of,
     euler_from_quat,
+    force_to_attitude,
     quat_conj,
     quat_from_euler,
     quat_mul,
@@ -29,6 +30,8 @@ from companion.geometry import (
 )
 from companion.types import ControlCommand, Quat, Vec3
 
+# m/s^2: the pre-stream's braking (SetpointConverter.hover) tilts at most ~5 deg
+PRESTREAM_ACCEL_MAX = 0.8
 ANGLE_BOOST_COS_MIN = 0.1  # get_throttle_boosted: constrain_float(cos_tilt_target, 0.1, 1.0)
 
 
@@ -115,6 +118,7 @@ class SetpointConverter:
         self.map = ThrustMap(cfg, hover_throttle)
         self.limits = cfg.limits
         self.angle_boost = angle_boost
+        self.gravity = cfg.vehicle.gravity
         c = cfg.controller
         self.lead = c.attitude_lead
         self.cos_tilt = math.cos(math.radians(cfg.limits.tilt_max_deg))
@@ -187,14 +191,43 @@ class SetpointConverter:
         )
         return self._rates
 
-    def hover(self, attitude: Quat, level: bool = False) -> Setpoint:
+    def hover(
+        self,
+        attitude: Quat,
+        level: bool = False,
+        velocity: Vec3 | None = None,
+        damping_s: float = 0.0,
+    ) -> Setpoint:
         """Hold ``attitude`` (``level``: level at its yaw) with the nominal hover thrust (the
-        pre-stream before OFFBOARD); the angle-boost compensation is that of ``attitude``."""
+        pre-stream before OFFBOARD); the angle-boost compensation is that of ``attitude``.
+
+        With ``level``, a measured ``velocity`` (NED) and ``damping_s`` > 0 the set point brakes
+        it instead: the force ``m (-v / damping_s - g e3)`` (``m`` the mass the hover thrust
+        holds), its acceleration capped at :data:`PRESTREAM_ACCEL_MAX`. The autopilot flies this
+        set point from its mode switch until the companion sees the mode (up to its 1 Hz
+        HEARTBEAT): a hover throttle a few percent off, or a drift left from the autopilot's own
+        hold, then grows into the engage error instead of decaying."""
         T = self.map.hover_thrust
-        u, clamped = self.map.to_norm(T)
+        yaw = euler_from_quat(attitude)[2]
+        if level and velocity is not None and damping_s > 0.0:
+            a = (-velocity[0] / damping_s, -velocity[1] / damping_s, -velocity[2] / damping_s)
+            n = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+            if n > PRESTREAM_ACCEL_MAX:
+                a = (
+                    a[0] * PRESTREAM_ACCEL_MAX / n,
+                    a[1] * PRESTREAM_ACCEL_MAX / n,
+                    a[2] * PRESTREAM_ACCEL_MAX / n,
+                )
+            g = self.gravity
+            m = T / g
+            q, T = force_to_attitude((m * a[0], m * a[1], m * (a[2] - g)), yaw)
+        else:
+            q = quat_from_euler(0.0, 0.0, yaw) if level else attitude
+        lim = self.limits
+        Tc = min(max(T, lim.thrust_min), lim.thrust_max)
+        u, clamped = self.map.to_norm(Tc)
         u *= self.boost_compensation(attitude)
-        q = quat_from_euler(0.0, 0.0, euler_from_quat(attitude)[2]) if level else attitude
-        return Setpoint(q, u, T, math.degrees(tilt_of(body_z_of(q))), clamped)
+        return Setpoint(q, u, Tc, math.degrees(tilt_of(body_z_of(q))), clamped or Tc != T)
 
     def boost_compensation(self, attitude: Quat) -> float:
         """Throttle factor against the autopilot's angle boost at ``attitude`` (1 when off)."""

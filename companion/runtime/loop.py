@@ -576,8 +576,11 @@ class Runtime:
             q_hover = att
             if q_hover is None and frame is not None and frame.vehicle is not None:
                 q_hover = frame.vehicle.quat
-            level = self.cfg.mission.prestream_attitude == "level"
-            safe = sup.gate(conv.hover(q_hover or (1.0, 0.0, 0.0, 0.0), level))
+            mis = self.cfg.mission
+            level = mis.prestream_attitude == "level"
+            v = st.v_Q if st is not None and health.level == "ok" else None
+            sp = conv.hover(q_hover or (1.0, 0.0, 0.0, 0.0), level, v, mis.prestream_damping_s)
+            safe = sup.gate(sp)
         else:
             safe = None
 
