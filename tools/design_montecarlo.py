@@ -31,8 +31,24 @@ from typing import Any
 PRESETS = ("px4-sih", "ardupilot-quad", "x500-px4", "x500-ardupilot")
 
 
+def baseline_of(designed: Any) -> Any:
+    """The grid's ``quad`` baseline of a designed study config: the paper's swing-ignoring
+    controller without the designed feed-forwards (no preview, no drag feed-forward)."""
+    c = designed.model_copy(deep=True)
+    c.controller.type = "quad"
+    c.controller.reference_preview_s = 0.0
+    c.controller.drag_ff = 0.0
+    return c
+
+
 def study(
-    preset: str, runs: int, workers: int, scenario: str, latency: float, engine: str = "batched"
+    preset: str,
+    runs: int,
+    workers: int,
+    scenario: str,
+    latency: float,
+    engine: str = "batched",
+    baseline: bool = False,
 ) -> dict[str, Any]:
     from companion.commands.design import default_base
     from companion.config import load_config
@@ -70,7 +86,16 @@ def study(
         else {}
     )
     shares = [x["hover_share"] for x in res]
+    base_out: dict[str, Any] | None = None
+    if baseline:
+        # The same seed, hence the same draws, flown by the baseline.
+        bres = run_montecarlo(
+            baseline_of(designed), runs, workers=workers, progress=False, engine=engine
+        )
+        feas = [x for x in bres if not x["infeasible"]]
+        base_out = {"summary": summarize(bres), "feasible_summary": summarize(feas) if feas else {}}
     return {
+        "baseline": base_out,
         "preset": preset,
         "gains": r.sections["controller"]["gains"],
         "lead": r.sections["controller"]["attitude_lead"],
@@ -107,6 +132,12 @@ def main() -> int:
         help="batched (default): the lock-step engine for these rigid-body configs, the same "
         "results per run; scalar: one simulation per run (the reference)",
     )
+    ap.add_argument(
+        "--baseline",
+        action="store_true",
+        help="also fly the same draws with the quad baseline (controller.type quad, no preview, "
+        "no drag feed-forward) and print its row",
+    )
     ap.add_argument("--json")
     a = ap.parse_args()
     out = []
@@ -116,7 +147,7 @@ def main() -> int:
         "|---|---|---|---|---|---|---|---|"
     )
     for p in a.presets.split(","):
-        r = study(p, a.runs, a.workers, a.scenario, a.latency, a.engine)
+        r = study(p, a.runs, a.workers, a.scenario, a.latency, a.engine, a.baseline)
         out.append(r)
         s = r["summary"]
         fs = r["feasible_summary"]
@@ -130,6 +161,15 @@ def main() -> int:
             f"{f(fs.get('p95_rmse_steady_m'))} | {f(fs.get('max_rmse_steady_m'))} |",
             flush=True,
         )
+        if r["baseline"] is not None:
+            bs, bf = r["baseline"]["summary"], r["baseline"]["feasible_summary"]
+            print(
+                f"| {p}, quad baseline, same draws | {r['runs']} | {bs['infeasible']} | "
+                f"{bs['feasible_failures']} | {bs['infeasible_failures']} | "
+                f"{f(bf.get('median_rmse_steady_m'))} | {f(bf.get('p95_rmse_steady_m'))} | "
+                f"{f(bf.get('max_rmse_steady_m'))} |",
+                flush=True,
+            )
         print(
             f"  {p}: {r['engine']} engine, wall {r['wall_s']:.1f} s, CPU {r['cpu_s']:.1f} s, "
             f"load average {r['load_average_1min'][0]:.1f} -> {r['load_average_1min'][1]:.1f}, "
