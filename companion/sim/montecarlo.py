@@ -35,10 +35,13 @@ steady RMSE equal to 2e-16 m, the same failures.
 
 from __future__ import annotations
 
+import copy
+import logging
 import math
 import multiprocessing as mp
 import sys
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -47,6 +50,8 @@ from typing import Any
 import numpy as np
 
 from companion.config import Config
+
+log = logging.getLogger(__name__)
 
 FACTORS = ("load_mass", "cable_length", "quad_mass", "thrust_scale")
 # Factors on plant.delays (companion.model.sensing.scaled): the latencies uniform in
@@ -380,6 +385,27 @@ def run_lockstep(item: tuple[Any, ...]) -> dict[str, Any]:
     return {"results": out, "max_rss_kb": int(rss), "scalar_reruns": reruns}
 
 
+WARM_UP_S = 0.05  # s of simulated flight: enough to compile every specialisation of the kernel
+
+
+def _warm_kernel(worker: Callable[[Any], Any], one: tuple[Any, ...]) -> None:
+    """Compile the numba kernel once here before the worker processes start, when its cache is
+    cold (a fresh install, or a changed kernel): otherwise every worker compiles it at once
+    (~15 s of CPU each; 1000 PX4 runs on 2 workers took 50.9 s cold against 11.4 s warm). A
+    0.05 s flight of the first sample, results discarded; best effort."""
+    from companion.sim import rigid_kernel as rk
+
+    if not rk.numba_available() or rk.cache_warm():
+        return
+    data = copy.deepcopy(one[0])
+    data["scenario"]["duration"] = WARM_UP_S
+    data["scenario"]["steady_after"] = 0.0
+    try:
+        worker((data, *one[1:]))
+    except Exception as exc:  # noqa: BLE001 - the workers compile it themselves then
+        log.debug("kernel warm-up failed: %s", exc)
+
+
 def run_montecarlo(
     cfg: Config,
     runs: int,
@@ -449,6 +475,8 @@ def run_jobs(
             )
 
         items = [item(a, b) for a, b in chunks]
+        if not scheduler and workers > 1 and len(items) > 1:
+            _warm_kernel(worker, item(0, 1))
         rss, reruns = 0, 0
 
         def take(j: int, r: dict[str, Any]) -> None:

@@ -1116,6 +1116,28 @@ def _jit_cached(f: Callable[..., Any]) -> Any:
     return disp
 
 
+def cache_warm() -> bool:
+    """Whether numba's cache beside this file (its default place) holds this version of the
+    compiled kernel, checked without importing numba. False when ``NUMBA_CACHE_DIR`` points
+    elsewhere or the dependency stamp differs (:func:`_jit_cached` would flush it)."""
+    import os
+    import sys
+
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return False
+    d = Path(__file__).parent / "__pycache__"
+    tag = f"py{sys.version_info.major}{sys.version_info.minor}"
+    f = step_batch  # pow_batch compiles in 0.2 s: not worth a warm-up
+    index = d / f"rigid_kernel.{f.__name__}-{f.__code__.co_firstlineno}.{tag}.nbi"
+    try:
+        return (
+            index.is_file()
+            and (d / f"rigid_kernel.{f.__name__}.deps").read_text() == _dependency_stamp()
+        )
+    except OSError:
+        return False
+
+
 def numba_available() -> bool:
     try:
         import numba  # noqa: F401
