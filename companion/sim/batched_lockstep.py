@@ -37,7 +37,6 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from companion.config import Config
-from companion.model.airframe import resolve_inner_loop
 from companion.model.sensing import EPS_T
 
 from . import rigid_kernel as rk
@@ -53,19 +52,7 @@ def unsupported_lockstep(cfg: Config) -> list[str]:
     pc = cfg.plant
     if pc.model != "rigid-body":
         why.append(f"plant.model {pc.model} (only rigid-body)")
-    inner = resolve_inner_loop(cfg, cfg.mavlink.autopilot)
-    if inner not in ("px4", "ardupilot"):
-        why.append(f"plant.inner_loop {inner} (only px4 and ardupilot)")
-    elif (
-        inner == "ardupilot"
-        and pc.ardupilot.ATC_ANGLE_BOOST == 1
-        and cfg.thrust_model.angle_boost == "refuse"
-    ):
-        why.append(
-            "ATC_ANGLE_BOOST 1 with thrust_model.angle_boost refuse (the scalar engine says)"
-        )
-    if not rk.numba_available():
-        why.append("numba not installed (pip install 'slung-load-companion[fast]')")
+    why += rk.unsupported_kernel(cfg)
     if pc.thrust_sag.fraction > 0.0:
         why.append("plant.thrust_sag")
     if pc.payload_change.time is not None:

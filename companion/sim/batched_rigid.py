@@ -27,7 +27,7 @@ import numpy as np
 from companion.config import Config
 from companion.control.setpoint import ANGLE_BOOST_COS_MIN, SetpointConverter
 from companion.geometry import body_z_of, cross, force_to_attitude, quat_mul
-from companion.model.airframe import Airframe, resolve_inner_loop
+from companion.model.airframe import Airframe
 from companion.reference import engaged, make_reference
 from companion.runtime.estimation import Estimate
 from companion.types import ControlCommand, SlungState
@@ -57,19 +57,7 @@ def unsupported_rigid(cfg: Config) -> list[str]:
 
     why = []
     pc, c = cfg.plant, cfg.controller
-    inner = resolve_inner_loop(cfg, cfg.mavlink.autopilot)
-    if inner not in ("px4", "ardupilot"):
-        why.append(f"plant.inner_loop {inner} (only px4 and ardupilot)")
-    elif (
-        inner == "ardupilot"
-        and pc.ardupilot.ATC_ANGLE_BOOST == 1
-        and cfg.thrust_model.angle_boost == "refuse"
-    ):
-        why.append(
-            "ATC_ANGLE_BOOST 1 with thrust_model.angle_boost refuse (the scalar engine says)"
-        )
-    if not rk.numba_available():
-        why.append("numba not installed (pip install 'slung-load-companion[fast]')")
+    why += rk.unsupported_kernel(cfg)
     if cfg.sim.measurement != "truth":
         why.append(f"sim.measurement {cfg.sim.measurement} (only 'truth')")
     why += unsupported_controller(c)

@@ -1138,6 +1138,29 @@ def cache_warm() -> bool:
         return False
 
 
+def unsupported_kernel(cfg: Any) -> list[str]:
+    """Why the kernel cannot step ``cfg``'s inner loop (empty: it can); both batched rigid-body
+    engines (batched_rigid, batched_lockstep) check this."""
+    from companion.model.airframe import resolve_inner_loop
+
+    why = []
+    pc = cfg.plant
+    inner = resolve_inner_loop(cfg, cfg.mavlink.autopilot)
+    if inner not in ("px4", "ardupilot"):
+        why.append(f"plant.inner_loop {inner} (only px4 and ardupilot)")
+    elif (
+        inner == "ardupilot"
+        and pc.ardupilot.ATC_ANGLE_BOOST == 1
+        and cfg.thrust_model.angle_boost == "refuse"
+    ):
+        why.append(
+            "ATC_ANGLE_BOOST 1 with thrust_model.angle_boost refuse (the scalar engine says)"
+        )
+    if not numba_available():
+        why.append("numba not installed (pip install 'slung-load-companion[fast]')")
+    return why
+
+
 def numba_available() -> bool:
     try:
         import numba  # noqa: F401
