@@ -74,6 +74,7 @@ for _f in (
     ap._q_axis_angle,
     ap._q_from_rotvec,
     ap.thrust_vector_rotation_angles,
+    ap.ang_vel_limit,
     sn.gauss_markov_coeffs,
     sn.lowpass_alpha,
     sn._small_rotation,
@@ -618,20 +619,7 @@ def _ap_rate_controller(S: np.ndarray, P: np.ndarray) -> None:
 
 @_jitable
 def _ap_ang_vel_limit(P: np.ndarray, x: float, y: float, z: float) -> tuple:
-    rx, ry, rz = P[Q_RATEMAX], P[Q_RATEMAX + 1], P[Q_RATEMAX + 2]
-    if rx == 0.0 or ry == 0.0:
-        if rx != 0.0:
-            x = _pmin(_pmax(x, -rx), rx)
-        if ry != 0.0:
-            y = _pmin(_pmax(y, -ry), ry)
-    else:
-        a, b = x / rx, y / ry
-        n = math.sqrt(a * a + b * b)
-        if n > 1.0:
-            x, y = x / n, y / n
-    if rz != 0.0:
-        z = _pmin(_pmax(z, -rz), rz)
-    return (x, y, z)
+    return ap.ang_vel_limit(x, y, z, P[Q_RATEMAX], P[Q_RATEMAX + 1], P[Q_RATEMAX + 2])
 
 
 @_jitable

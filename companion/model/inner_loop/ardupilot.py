@@ -145,6 +145,25 @@ def lowpass_alpha(dt: float, hz: float) -> float:
     return dt / (dt + 1.0 / (2.0 * math.pi * hz))
 
 
+def ang_vel_limit(x: float, y: float, z: float, rx: float, ry: float, rz: float) -> Vec3:
+    """AC_AttitudeControl::ang_vel_limit: roll/pitch as one 2-D limit, yaw on its own (rate
+    limits ``rx, ry, rz``, 0 = none). Plain floats: the batched engine compiles this function."""
+    if rx == 0.0 or ry == 0.0:
+        if rx != 0.0:
+            x = min(max(x, -rx), rx)
+        if ry != 0.0:
+            y = min(max(y, -ry), ry)
+    else:
+        a, b = x / rx, y / ry
+        # sqrt of the sum of squares, not math.hypot: the compiled kernel computes it so
+        n = math.sqrt(a * a + b * b)
+        if n > 1.0:
+            x, y = x / n, y / n
+    if rz != 0.0:
+        z = min(max(z, -rz), rz)
+    return (x, y, z)
+
+
 def throttle_boosted(throttle: float, cos_tilt: float, enabled: bool) -> float:
     """AC_AttitudeControl_Multi ``get_throttle_boosted`` with the measured ``cos_tilt`` (R33):
     x clamp(10 cos, 0, 1) / clamp(cos, 0.1, 1)."""
@@ -593,24 +612,7 @@ class ArduPilotInnerLoop:
         self.attitude_controller_run_quat(body)
 
     def _ang_vel_limit(self, v: Vec3) -> Vec3:
-        """AC_AttitudeControl::ang_vel_limit: roll/pitch as one 2-D limit, yaw on its own."""
-        x, y, z = v
-        rx, ry, rz = self.rate_max
-        if rx == 0.0 or ry == 0.0:
-            if rx != 0.0:
-                x = min(max(x, -rx), rx)
-            if ry != 0.0:
-                y = min(max(y, -ry), ry)
-        else:
-            a, b = x / rx, y / ry
-            # the vector's length (sqrt of the sum of squares, not math.hypot: the batched
-            # engine's compiled copy computes it so, bit for bit)
-            n = math.sqrt(a * a + b * b)
-            if n > 1.0:
-                x, y = x / n, y / n
-        if rz != 0.0:
-            z = min(max(z, -rz), rz)
-        return (x, y, z)
+        return ang_vel_limit(v[0], v[1], v[2], *self.rate_max)
 
     def attitude_controller_run_quat(self, body: BodyState) -> None:
         q_body = _qnorm(body.q)
