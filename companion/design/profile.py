@@ -14,7 +14,7 @@ Pure: no I/O.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from companion.config import Config
@@ -22,6 +22,7 @@ from companion.config import Config
 from .inner import Response, attitude_response, thrust_response
 from .linear import Gains, Plant
 from .optimize import (
+    NOISE_WEIGHT,
     OMEGA_PERF,
     PREVIEW_MAX_S,
     PROOF_BOUNDS,
@@ -60,6 +61,8 @@ class Designed:
     preview_linear_s: float = 0.0  # the linear model's choice (optimize.choose_preview)
     # (preview, offline mission-circle steady RMSE) as check.preview_on_circle flew them
     preview_flown: list[tuple[float, float]] = field(default_factory=list)
+    # design_profile's delay check: {"latency_s", "circle_m"[, "designed_latency_s"]}
+    delay_check: dict[str, float] | None = None
 
 
 def check_inputs(cfg: Config) -> None:
@@ -198,6 +201,17 @@ def _r(x: float, n: int = 3) -> float:
 # After a failed nonlinear hover check, the design is redone with the damping and robust decay
 # asked for scaled by these factors, in turn; the best hover wins.
 RETRY_SCALES = (2.0, 4.0)
+# Then, in turn: (factor on the noise cost, factor on the observers' k_d2). A short cable's hover
+# is limited by the mocap noise on its cable angle and by the observers' lag on a slowly varying
+# force (px4-sih, 0.05 kg on 0.3 m: 0.052 m with the margins x1, 0.080 / 0.203 m with x2 / x4,
+# 0.039 m with this; docs/design.md "Short cables: noise and observer lag").
+RETRY_NOISE = ((16.0, 2.0),)
+# The delay check: the circle flown at the design's mocap latency plus DELAY_ROOM_S (a 10 ms
+# design must hold 40 ms, issue 16) must stay under DELAY_OK_M (the grid's 0.10 m less margin).
+# The linear margins do not see it: they leave the observers out (x500-px4, 0.08 kg on 0.8 m:
+# decay 0.56 -> 0.68 1/s from +0 to +40 ms, while the circle went 0.019 -> 0.104 m).
+DELAY_ROOM_S = 0.03
+DELAY_OK_M = 0.08
 # The check passes a hover at most HOVER_OK_M (the grid's bound 0.05 m, less 0.01 m of margin)
 # and at most HOVER_VS_QUAD_M above the quad baseline's on the same file (the grid's 0.01 m, less
 # half of it).
@@ -221,18 +235,40 @@ def apply_sections(cfg: Config, sections: dict[str, Any]) -> Config:
 
 def design_profile(cfg: Config, seed: int = 0, check: bool = True) -> Designed:
     """Design the gains and limits for the vehicle of ``cfg``; DesignError on bad input. With
-    ``check``, the design's hover is flown in the offline simulator (design/check.py); above
-    :data:`HOVER_OK_M` (or diverged) the design is redone with stricter margins
-    (:data:`RETRY_SCALES`) and the best hover kept."""
+    ``check``, the design is flown in the offline simulator (design/check.py):
+
+    - its hover: above :data:`HOVER_OK_M` (or diverged) the design is redone with stricter
+      margins (:data:`RETRY_SCALES`), then with a heavier noise cost and faster observers
+      (:data:`RETRY_NOISE`), and the best hover kept;
+    - its circle at the mocap latency plus :data:`DELAY_ROOM_S`: above :data:`DELAY_OK_M` the
+      design is redone for the latency plus half of that room, and the one whose worse circle
+      (at the latency and at the latency plus the room) is smaller is kept."""
+    if not check:
+        return _design_once(cfg, seed, Margins())
+    out = _design_checked(cfg, seed)
+    return _delay_checked(cfg, seed, out)
+
+
+def _design_checked(cfg: Config, seed: int) -> Designed:
+    """The design with its hover check and the preview chosen on the circle."""
+    from .check import fly
+
     best: tuple[float, Designed] | None = None
     tried: list[str] = []
     quad = math.inf
-    for k in (1.0, *RETRY_SCALES) if check else (1.0,):
-        r = _design_once(cfg, seed, Margins().scaled(k))
-        if not check:
-            return r
-        from .check import fly
-
+    attempts = [(f"margins x{k:g}", Margins().scaled(k), 1.0) for k in (1.0, *RETRY_SCALES)]
+    attempts += [
+        (
+            f"noise cost x{w:g}, observer k_d2 x{kd:g}",
+            replace(Margins(), noise_weight=NOISE_WEIGHT * w),
+            kd,
+        )
+        for w, kd in RETRY_NOISE
+    ]
+    for label, required, kd in attempts:
+        r = _design_once(cfg, seed, required)
+        if kd != 1.0:
+            r.sections["controller"]["observer"]["k_d2"] = _r(OBSERVER[1] * kd)
         flown = apply_sections(cfg, r.sections)
         if best is None:
             # The baseline flies the designed file too, but none of the gains a retry changes.
@@ -241,7 +277,7 @@ def design_profile(cfg: Config, seed: int = 0, check: bool = True) -> Designed:
         h = fly(flown, "hover")
         r.hover_check = h
         e = math.inf if h["diverged"] else h["rmse_steady_m"]
-        tried.append(f"margins x{k:g}: hover {e:.3f} m")
+        tried.append(f"{label}: hover {e:.3f} m")
         if best is None or e < best[0]:
             best = (e, r)
         if e <= HOVER_OK_M and e <= quad + HOVER_VS_QUAD_M:
@@ -255,6 +291,55 @@ def design_profile(cfg: Config, seed: int = 0, check: bool = True) -> Designed:
         + "; ".join(tried)
     )
     _preview_on_circle(cfg, out)
+    return out
+
+
+def _circle_at(cfg: Config, sections: dict[str, Any], latency: float) -> float:
+    """Steady RMSE of the offline mission-circle of ``sections`` flown at mocap ``latency``."""
+    from .check import fly
+
+    c = apply_sections(cfg, sections)
+    c.plant.delays.mocap_latency_s = latency
+    m = fly(c, "mission-circle")
+    return math.inf if m["diverged"] else float(m["rmse_steady_m"])
+
+
+def _delay_checked(cfg: Config, seed: int, out: Designed) -> Designed:
+    """The delay check of :func:`design_profile` on ``out``: ``out``, or its redesign for a
+    longer latency when that flies the circle better over both latencies."""
+    from .check import fly
+
+    lat = cfg.plant.delays.mocap_latency_s
+    late = lat + DELAY_ROOM_S
+    e_late = _circle_at(cfg, out.sections, late)
+    out.delay_check = {"latency_s": late, "circle_m": e_late}
+    line = (
+        f"Delay check (offline mission-circle at the mocap latency + {DELAY_ROOM_S * 1e3:.0f} ms, "
+        f"{late * 1e3:.0f} ms; pass: <= {DELAY_OK_M:g} m): {e_late:.3f} m"
+    )
+    if e_late <= DELAY_OK_M:
+        out.header.append(line)
+        return out
+    mid_lat = lat + 0.5 * DELAY_ROOM_S
+    mid = cfg.model_copy(deep=True)
+    mid.plant.delays.mocap_latency_s = mid_lat
+    alt = _design_checked(mid, seed)
+    e_now = _circle_at(cfg, out.sections, lat)
+    a_now, a_late = _circle_at(cfg, alt.sections, lat), _circle_at(cfg, alt.sections, late)
+    h = fly(apply_sections(cfg, alt.sections), "hover")
+    a_hover = math.inf if h["diverged"] else h["rmse_steady_m"]
+    o_hover = out.hover_check["rmse_steady_m"] if out.hover_check else math.inf
+    line += (
+        f"; redesigned for {mid_lat * 1e3:.0f} ms: circle {a_now:.3f} m at {lat * 1e3:.0f} ms and "
+        f"{a_late:.3f} m at {late * 1e3:.0f} ms, hover {a_hover:.3f} m (the design for "
+        f"{lat * 1e3:.0f} ms: {e_now:.3f} / {e_late:.3f} m, hover {o_hover:.3f} m)"
+    )
+    if max(a_now, a_late) < max(e_now, e_late) and a_hover <= max(HOVER_OK_M, o_hover):
+        alt.hover_check = h  # at the latency the profile is for, not the one it was designed at
+        alt.delay_check = {"latency_s": late, "circle_m": a_late, "designed_latency_s": mid_lat}
+        alt.header.append(line + f"; the redesign for {mid_lat * 1e3:.0f} ms is written")
+        return alt
+    out.header.append(line + f"; the design for {lat * 1e3:.0f} ms is kept")
     return out
 
 
