@@ -250,6 +250,13 @@ class ControllerConfig(Strict):
     # reference velocity in the observers' known force, so they learn only its error and it is
     # not compensated twice. A function of the reference only: at rest nothing changes. 0 = off.
     drag_ff: float = Field(0.0, ge=0.0, le=20.0, description="N/(m/s)")
+    # The drag is a force, the command is in newtons of the nominal thrust model: the drag fed
+    # forward is c v_d / k_T, k_T the rotors' thrust scale. A thrust-gain estimate b_hat
+    # (thrust_gain) is k_T m_A0 / m_A and cannot tell a thrust error from a mass error, so k_T is
+    # taken as b_hat ** drag_ff_thrust_share: 1 = b_hat is all thrust (the mass is right), 0 =
+    # all mass, 0.5 = the even split, the least error when both are as uncertain (docs/design.md
+    # "Light vehicles (run 166)"). Without an estimate b_hat = 1 and this does nothing.
+    drag_ff_thrust_share: float = Field(1.0, ge=0.0, le=1.0)
     prefilter: PrefilterConfig = PrefilterConfig()
     thrust_gain: ThrustGainConfig = ThrustGainConfig()
 

@@ -151,6 +151,7 @@ class CompositeBackstepping:
         self.jff = c.reference_jerk_ff
         self.jff_max = c.reference_jerk_ff_max
         self.drag_ff = c.drag_ff
+        self.drag_share = c.drag_ff_thrust_share
         if hasattr(self, "do_F"):
             for do, clamp in (
                 (self.do_F, c.observer.max_force / self.m_A0),
@@ -364,9 +365,15 @@ class CompositeBackstepping:
 
         cdr = self.drag_ff
         vf_d = ref.v if ref.v_ff is None else ref.v_ff
-        if cdr > 0.0:  # the body drag at the reference velocity, on the vehicle (newtons / b)
+        cdm = cdr  # the drag in the observers' model: its newtons are b x the commanded ones
+        if cdr > 0.0:  # the body drag at the reference velocity, on the vehicle (newtons / k_T)
             vf = vf_d
-            k = cdr / b
+            e = self.drag_share
+            if e == 1.0:
+                k = cdr / b  # k_T = b_hat
+            else:  # k_T = b_hat ** e (controller.drag_ff_thrust_share), the rest is mass
+                k = cdr / b**e
+                cdm = k * b
             Fx, Fy, Fz = Fx + k * vf[0], Fy + k * vf[1], Fz + k * vf[2]
         F, sat = saturate_force((Fx, Fy, Fz), self.limits)
         if not (math.isfinite(F[0]) and math.isfinite(F[1]) and math.isfinite(F[2])):
@@ -390,7 +397,7 @@ class CompositeBackstepping:
             # velocity, not the measured one, so that at rest nothing changes and the observers
             # learn the drag's error c (v_d - v_Q).
             vq = vf_d
-            fd = (-cdr * vq[0], -cdr * vq[1], -cdr * vq[2])
+            fd = (-cdm * vq[0], -cdm * vq[1], -cdm * vq[2])
             dpar = (qx * fd[0] + qy * fd[1] + qz * fd[2]) / self.m_A0
             if tg:
                 # v_L_dot = u + b r: r the nominal thrust acceleration, u the rest of (9).

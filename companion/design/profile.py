@@ -191,6 +191,12 @@ def thrust_gain_section(cfg: Config) -> dict[str, Any]:
     }
 
 
+# controller.drag_ff_thrust_share of a designed profile: the thrust-gain estimate's error split
+# evenly between the rotors and the mass for the drag feed-forward (the Monte Carlo draws both
+# at +-30 %, and b_hat = k_T m_A0 / m_A cannot tell them apart).
+DRAG_THRUST_SHARE = 0.5
+
+
 def _r(x: float, n: int = 3) -> float:
     return float(round(x, n))
 
@@ -339,6 +345,11 @@ def _design_once(cfg: Config, seed: int, required: Margins) -> Designed:
             # The body drag at the reference velocity, fed forward (and known to the observers):
             # px4-sih 0.3 m / 0.05 0.227 -> 0.124 m on mission-circle (docs/preview.md).
             "drag_ff": body_drag(cfg),
+            # The drag is a force: fed forward in newtons / k_T, k_T taken as b_hat ** 0.5 (b_hat
+            # cannot tell a thrust error from a mass error; the even split). b_hat as all thrust
+            # gave a light vehicle m_A / m_A0 of its drag: px4-sih's light draws were the Monte
+            # Carlo's tail (docs/design.md "Light vehicles (run 166)").
+            "drag_ff_thrust_share": DRAG_THRUST_SHARE,
             "cable_length_filter_hz": 1.0,
             # The thrust-gain observer (docs/thrust_and_engage.md): a +-30 % thrust or mass error
             # would otherwise change the designed loop gain b m_A0/m_A the margins are for.
