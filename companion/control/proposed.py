@@ -24,7 +24,11 @@ the loop's delays, which leaves the closed loop (hence its margins) as it is. Op
 ``controller.drag_ff`` = c (not the paper's): ``F += c v_d`` (the vehicle's body drag at the
 reference velocity, ``tau`` ahead), and the observers' known force has that drag ``-c v_d``, so
 they learn only its error ``c (v_d - v_Q)`` (a function of the reference only: the loop is as it
-was).
+was). The drag is a force and the command is in nominal newtons: it is fed forward as
+``c v_d / k_T``, with ``k_T`` taken as ``b_hat ** s`` of the thrust-gain estimate (which is
+``k_T m_A0 / m_A`` and cannot tell a thrust error from a mass error), ``s`` =
+``controller.drag_ff_thrust_share`` (1: ``b_hat`` all thrust, the old law); the observers' known
+drag is ``b_hat`` x that.
 
 ``no-do`` is the same with ``dist_F_hat = dist_M_hat = 0``. The arithmetic is written on floats
 (about 10x faster than numpy on 3-vectors; see tools/bench.py).
