@@ -34,13 +34,19 @@ def _point(preset: str, cable: float, load: float, latency: float = 0.01) -> lis
 
 def test_short_cable_hover_passes_with_the_noise_retry() -> None:
     # px4-sih, 0.05 kg on 0.3 m: every margin scale hovered above the bound (0.052 / 0.080 /
-    # 0.203 m); the retry with a 16x noise cost and k_d2 x2 hovers 0.039-0.040 m.
+    # 0.203 m at x1 / x2 / x4); the retry with a 16x noise cost and k_d2 x2 hovers 0.039-0.040 m.
     cfg = load_config("px4_mocap", _point("px4-sih", 0.3, 0.05), vehicle_preset="px4-sih").config
     r = design_profile(cfg)
     assert r.hover_check is not None and not r.hover_check["diverged"]
     assert r.hover_check["rmse_steady_m"] <= HOVER_OK_M + 0.002
     line = next(x for x in r.header if x.startswith("Nonlinear hover check"))
-    assert "margins x4" in line and "noise cost x16, observer k_d2 x2" in line
+    # The noise retry comes right after the first design, and the retries stop at the first
+    # hover that passes: the stricter margins (worse here) are not designed at all.
+    tried = [a.split(": hover ") for a in line.split("the best kept: ")[1].split("; ")]
+    assert [label for label, _ in tried[:2]] == ["margins x1", "noise cost x16, observer k_d2 x2"]
+    noise_hover = float(tried[1][1].split()[0])
+    assert noise_hover <= HOVER_OK_M
+    assert len(tried) == 2
     assert r.sections["controller"]["observer"]["k_d2"] == pytest.approx(2.0 * OBSERVER[1])
     # The written file flies what the check flew.
     designed = apply_sections(cfg, r.sections)

@@ -156,7 +156,9 @@ def resolve_config_path(name: str | Path) -> Path:
     p = Path(name)
     if p.exists():
         return p
-    for cand in (PACKAGE_CONFIGS / p.name, PACKAGE_CONFIGS / f"{p.name}.yaml"):
+    # A shipped name may have its folder: ``designed/px4-sih_0.4m``.
+    cands = (PACKAGE_CONFIGS / p, PACKAGE_CONFIGS / f"{p}.yaml") if not p.is_absolute() else ()
+    for cand in (*cands, PACKAGE_CONFIGS / p.name, PACKAGE_CONFIGS / f"{p.name}.yaml"):
         if cand.exists():
             return cand
     raise ConfigError(

@@ -204,14 +204,14 @@ def _r(x: float, n: int = 3) -> float:
     return float(round(x, n))
 
 
-# After a failed nonlinear hover check, the design is redone with the damping and robust decay
-# asked for scaled by these factors, in turn; the best hover wins.
-RETRY_SCALES = (2.0, 4.0)
-# Then, in turn: (factor on the noise cost, factor on the observers' k_d2). A short cable's hover
+# After a failed nonlinear hover check the design is redone, in turn until one passes, with
+# (factor on the noise cost, factor on the observers' k_d2), then with the damping and robust
+# decay asked for scaled by RETRY_SCALES; the best hover wins. A short cable's hover
 # is limited by the mocap noise on its cable angle and by the observers' lag on a slowly varying
 # force (px4-sih, 0.05 kg on 0.3 m: 0.052 m with the margins x1, 0.080 / 0.203 m with x2 / x4,
 # 0.039 m with this; docs/design.md "Short cables: noise and observer lag").
 RETRY_NOISE = ((16.0, 2.0),)
+RETRY_SCALES = (2.0, 4.0)
 # The delay check: the circle flown at the design's mocap latency plus DELAY_ROOM_S (a 10 ms
 # design must hold 40 ms, issue 16) must stay under DELAY_OK_M (the grid's 0.10 m less margin).
 # The linear margins do not see it: they leave the observers out (x500-px4, 0.08 kg on 0.8 m:
@@ -243,9 +243,9 @@ def design_profile(cfg: Config, seed: int = 0, check: bool = True) -> Designed:
     """Design the gains and limits for the vehicle of ``cfg``; DesignError on bad input. With
     ``check``, the design is flown in the offline simulator (design/check.py):
 
-    - its hover: above :data:`HOVER_OK_M` (or diverged) the design is redone with stricter
-      margins (:data:`RETRY_SCALES`), then with a heavier noise cost and faster observers
-      (:data:`RETRY_NOISE`), and the best hover kept;
+    - its hover: above :data:`HOVER_OK_M` (or diverged) the design is redone with a heavier
+      noise cost and faster observers (:data:`RETRY_NOISE`), then with stricter margins
+      (:data:`RETRY_SCALES`), until one passes; the best hover is kept;
     - its circle at the mocap latency plus :data:`DELAY_ROOM_S`: above :data:`DELAY_OK_M` the
       design is redone for the latency plus half of that room, and the one whose worse circle
       (at the latency and at the latency plus the room) is smaller is kept."""
@@ -262,7 +262,10 @@ def _design_checked(cfg: Config, seed: int) -> Designed:
     best: tuple[float, Designed] | None = None
     tried: list[str] = []
     quad = math.inf
-    attempts = [(f"margins x{k:g}", Margins().scaled(k), 1.0) for k in (1.0, *RETRY_SCALES)]
+    # The noise retry first: wherever a retry ran in the grid it gave the best hover, and
+    # stricter margins the worst (px4-sih 0.4 m / 0.05: x1 0.040, noise 0.030, x2 0.064, x4
+    # 0.370 m), so a passing noise retry saves two designs and their hovers.
+    attempts = [("margins x1", Margins(), 1.0)]
     attempts += [
         (
             f"noise cost x{w:g}, observer k_d2 x{kd:g}",
@@ -271,6 +274,7 @@ def _design_checked(cfg: Config, seed: int) -> Designed:
         )
         for w, kd in RETRY_NOISE
     ]
+    attempts += [(f"margins x{k:g}", Margins().scaled(k), 1.0) for k in RETRY_SCALES]
     for label, required, kd in attempts:
         r = _design_once(cfg, seed, required)
         if kd != 1.0:
