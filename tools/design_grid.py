@@ -60,7 +60,7 @@ def run_point(job: tuple) -> dict[str, Any]:
     preset, inner, cable, ratio, latency, scenarios, design_latency = job
     from companion.commands.design import default_base, profile_data
     from companion.config import load_config
-    from companion.design.check import fly
+    from companion.design.check import fly, quad_baseline
     from companion.design.profile import DesignError, design_profile
 
     d_lat = latency if design_latency is None else design_latency
@@ -110,10 +110,7 @@ def run_point(job: tuple) -> dict[str, Any]:
         )
         # The quad baseline as the paper flies it (no preview, no drag feed-forward), judged
         # against; and with the designed file's reference preview and drag_ff, shown.
-        plain = cfg.model_copy(deep=True)
-        plain.controller.reference_preview_s = 0.0
-        plain.controller.drag_ff = 0.0
-        out[sc] = {"proposed": ours, "quad": fly(plain, sc, controller="quad")}
+        out[sc] = {"proposed": ours, "quad": fly(quad_baseline(cfg), sc)}
         if sc != "hover" and (cfg.controller.reference_preview_s > 0.0 or cfg.controller.drag_ff):
             out[sc]["quad_preview"] = fly(cfg, sc, controller="quad")
     out["wall_s"] = time.perf_counter() - t0

@@ -31,16 +31,6 @@ from typing import Any
 PRESETS = ("px4-sih", "ardupilot-quad", "x500-px4", "x500-ardupilot")
 
 
-def baseline_of(designed: Any) -> Any:
-    """The grid's ``quad`` baseline of a designed study config: the paper's swing-ignoring
-    controller without the designed feed-forwards (no preview, no drag feed-forward)."""
-    c = designed.model_copy(deep=True)
-    c.controller.type = "quad"
-    c.controller.reference_preview_s = 0.0
-    c.controller.drag_ff = 0.0
-    return c
-
-
 def study(
     preset: str,
     runs: int,
@@ -52,7 +42,7 @@ def study(
 ) -> dict[str, Any]:
     from companion.commands.design import default_base
     from companion.config import load_config
-    from companion.design.check import ENGAGE_BLEND_S
+    from companion.design.check import ENGAGE_BLEND_S, quad_baseline
     from companion.design.profile import apply_sections, design_profile
     from companion.sim.montecarlo import run_montecarlo, summarize
     from companion.sim.scenarios import with_scenario
@@ -90,7 +80,7 @@ def study(
     if baseline:
         # The same seed, hence the same draws, flown by the baseline.
         bres = run_montecarlo(
-            baseline_of(designed), runs, workers=workers, progress=False, engine=engine
+            quad_baseline(designed), runs, workers=workers, progress=False, engine=engine
         )
         feas = [x for x in bres if not x["infeasible"]]
         base_out = {"summary": summarize(bres), "feasible_summary": summarize(feas) if feas else {}}

@@ -157,8 +157,12 @@ def resolve_config_path(name: str | Path) -> Path:
     if p.exists():
         return p
     # A shipped name may have its folder: ``designed/px4-sih_0.4m``.
-    cands = (PACKAGE_CONFIGS / p, PACKAGE_CONFIGS / f"{p}.yaml") if not p.is_absolute() else ()
-    for cand in (*cands, PACKAGE_CONFIGS / p.name, PACKAGE_CONFIGS / f"{p.name}.yaml"):
+    for cand in (
+        PACKAGE_CONFIGS / p,
+        PACKAGE_CONFIGS / f"{p}.yaml",
+        PACKAGE_CONFIGS / p.name,
+        PACKAGE_CONFIGS / f"{p.name}.yaml",
+    ):
         if cand.exists():
             return cand
     raise ConfigError(

@@ -47,6 +47,17 @@ def fly(
     }
 
 
+def quad_baseline(cfg: Config) -> Config:
+    """The ``quad`` baseline the grid and the design Monte Carlo judge against, on ``cfg``'s
+    file: the paper's swing-ignoring controller as the paper flies it, without the designed
+    feed-forwards (no reference preview, no drag feed-forward)."""
+    c = cfg.model_copy(deep=True)
+    c.controller.type = "quad"
+    c.controller.reference_preview_s = 0.0
+    c.controller.drag_ff = 0.0
+    return c
+
+
 def preview_fit_minimum(
     taus: tuple[float, float, float], e2: tuple[float, float, float], omega: float, tau_max: float
 ) -> float:

@@ -334,7 +334,10 @@ def _delay_checked(cfg: Config, seed: int, out: Designed) -> Designed:
     mid = cfg.model_copy(deep=True)
     mid.plant.delays.mocap_latency_s = mid_lat
     alt = _design_checked(mid, seed)
-    e_now = _circle_at(cfg, out.sections, lat)
+    # The preview choice flew this very file at this latency (the written preview among them).
+    e_now = dict(out.preview_flown).get(out.preview_s)
+    if e_now is None:
+        e_now = _circle_at(cfg, out.sections, lat)
     a_now, a_late = _circle_at(cfg, alt.sections, lat), _circle_at(cfg, alt.sections, late)
     h = fly(apply_sections(cfg, alt.sections), "hover")
     a_hover = math.inf if h["diverged"] else h["rmse_steady_m"]
